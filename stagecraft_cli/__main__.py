@@ -1,0 +1,3 @@
+from stagecraft_cli.cli import main
+
+main()
