@@ -16,7 +16,7 @@ def _pending(name: str, what: str):
     def command(ctx: typer.Context) -> None:
         raise NotImplementedStage(f"`stagecraft {name}` ({what}) is not built yet")
 
-    command.__doc__ = f"[not built yet] {what[0].upper()}{what[1:]}."
+    command.__doc__ = f"(not built yet) {what[0].upper()}{what[1:]}."
     return command
 
 
