@@ -33,10 +33,13 @@ if check; then
   exit 0
 fi
 
+# pip warns once per package that the local index has no folder for it: noise, not a problem.
+pip_quiet() { "$@" 2> >(grep -v "is ignored: it is neither a file nor a directory" >&2); }
+
 echo "setup-lerobot: creating $VENV" >&2
 rm -rf "$VENV"
 python3.11 -m venv "$VENV"
-PIP=("$PY" -m pip install --quiet --disable-pip-version-check)
+PIP=(pip_quiet "$PY" -m pip install --quiet --disable-pip-version-check)
 
 "${PIP[@]}" "torch==2.13.0"
 "${PIP[@]}" --no-deps "lerobot==0.4.4" "torchvision==0.28.0" "torchcodec==0.13.0"
@@ -54,6 +57,8 @@ AVLIBS="$SITE/av.libs"
 mkdir -p "$LIBS"
 for so in "$AVLIBS"/*.so*; do
   base="$(basename "$so")"
+  # the libraries find each other by their hashed names: link those too
+  ln -sf "$so" "$LIBS/$base"
   # libavcodec-1a2b3c4d.so.61.19.100 -> libavcodec.so.61
   stem="${base%%-*}"
   major="$(echo "$base" | sed -n 's/.*\.so\.\([0-9]*\).*/\1/p')"

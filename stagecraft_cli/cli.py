@@ -23,7 +23,7 @@ app = typer.Typer(
 )
 
 # The order here is the order in --help.
-COMMANDS = ["record", "label", "reason", "stages", "inspect"]
+COMMANDS = ["record", "label", "reason", "audit", "ground", "stages", "inspect"]
 
 
 def _version(value: bool) -> None:

@@ -7,7 +7,6 @@ import typer
 from stagecraft_cli.errors import NotImplementedStage
 
 PENDING: dict[str, str] = {
-    "ground": "find the plan's objects in 3D (targets.json)",
     "execute": "remove the targets with robot primitives (result.json)",
 }
 
