@@ -1,4 +1,5 @@
-"""`stagecraft ground` end to end on simulator snapshots: outputs, statuses, exit codes, bad input."""
+"""`stagecraft ground` end to end on simulator snapshots: outputs, statuses, exit codes and
+bad input."""
 
 from __future__ import annotations
 

@@ -42,6 +42,7 @@ from stagecraft_cli.episodes.model import (
 from stagecraft_cli.errors import BadInput, EpisodeError
 
 TOLERANCE_S = 1e-4
+MAX_OPEN_VIDEOS = 64
 LABELS_FILE = "meta/stagecraft_labels.json"
 SIDECAR_DIR = "meta/stagecraft"
 SIDECAR_FILE = "meta/stagecraft/episodes.json"
@@ -220,19 +221,18 @@ class VideoFile:
         """Decode forward from the current position to the frame at ``t``; None: seek earlier."""
         tb = self._tb
         first = True
-        for packet in self._container.demux(self._stream):
-            for frame in packet.decode():
-                if frame.pts is None:
-                    continue
-                ft = frame.pts * tb
-                if ft > t + tolerance_s:
-                    if first and may_retry:
-                        return None
-                    raise BadInput(f"no frame at t={t:.4f}s (the nearest is at {ft:.4f}s)",
-                                   path=self.path)
-                first = False
-                if ft >= t - tolerance_s:
-                    return frame
+        for frame in self._container.decode(self._stream):
+            if frame.pts is None:
+                continue
+            ft = frame.pts * tb
+            if ft > t + tolerance_s:
+                if first and may_retry:
+                    return None
+                raise BadInput(f"no frame at t={t:.4f}s (the nearest is at {ft:.4f}s)",
+                               path=self.path)
+            first = False
+            if ft >= t - tolerance_s:
+                return frame
         end = f"{self.duration_s:.4f}s" if self.duration_s is not None else "an unknown time"
         raise BadInput(f"no frame at t={t:.4f}s (the video ends at {end})", path=self.path)
 
@@ -336,9 +336,10 @@ class EpisodeEntry:
     tasks: list[str]
     length: int
     data_file: Path
-    # Global frame indices [row_from, row_to) in ``data_file`` (v2.1: the whole file).
-    row_from: int = 0
-    row_to: int = 0
+    # Global frame indices [row_from, row_to) in ``data_file``; None: the file holds this episode
+    # alone and frame i is row i (v2.1).
+    row_from: int | None = None
+    row_to: int | None = None
     # camera -> (mp4, where the episode starts in it, in seconds)
     videos: dict[str, tuple[Path, float]] = field(default_factory=dict)
     video_to: dict[str, float] = field(default_factory=dict)  # camera -> where it ends (s)
@@ -373,7 +374,7 @@ class LeRobotBase:
         self._entries: list[EpisodeEntry] | None = None
         self._episodes: list[Episode] | None = None
         self._videos: dict[Path, VideoFile] = {}
-        self._timestamps: dict[Path, tuple[np.ndarray, np.ndarray]] = {}
+        self._timestamps: dict[Path, tuple[int | None, np.ndarray, list[float]]] = {}
         self._image_tables: dict[tuple[Path, str], Any] = {}
         self._sidecar: Sidecar | None = None
 
@@ -518,6 +519,9 @@ class LeRobotBase:
     def _video(self, path: Path) -> VideoFile:
         v = self._videos.get(path)
         if v is None:
+            if len(self._videos) >= MAX_OPEN_VIDEOS:  # close the least recently opened
+                oldest = next(iter(self._videos))
+                self._videos.pop(oldest).close()
             v = self._videos[path] = VideoFile(path)
         return v
 
@@ -552,20 +556,25 @@ class LeRobotBase:
         cached = self._timestamps.get(e.data_file)
         if cached is None:
             table = read_parquet(e.data_file, ["index", "timestamp"], episode=e.id)
-            cached = (np.asarray(table.column("index").to_numpy(), dtype=np.int64),
-                      np.asarray(table.column("timestamp").to_numpy(), dtype=np.float64))
-            self._timestamps[e.data_file] = cached
-        idx, ts = cached
-        want = e.row_from + index
-        pos = int(np.searchsorted(idx, want))
-        if pos >= len(idx) or idx[pos] != want:
-            # Not sorted by index, or the row is missing.
-            hits = np.nonzero(idx == want)[0]
-            if not len(hits):
-                raise EpisodeError(f"frame {index} (index {want}) is not in the data file",
+            idx = np.asarray(table.column("index").to_numpy(), dtype=np.int64)
+            ts = table.column("timestamp").to_numpy().astype(np.float64).tolist()
+            contiguous = bool(len(idx)) and bool(np.all(np.diff(idx) == 1))
+            cached = self._timestamps[e.data_file] = (
+                int(idx[0]) if contiguous else None, idx, ts)
+        first, idx, ts = cached
+        if e.row_from is None:
+            if index >= len(ts):
+                raise EpisodeError(f"frame {index} is not in the data file ({len(ts)} rows)",
                                    path=e.data_file, episode=e.id)
-            pos = int(hits[0])
-        return float(ts[pos])
+            return ts[index]
+        want = e.row_from + index
+        if first is not None and 0 <= want - first < len(ts):
+            return ts[want - first]
+        hits = np.nonzero(idx == want)[0]
+        if not len(hits):
+            raise EpisodeError(f"frame {index} (index {want}) is not in the data file",
+                               path=e.data_file, episode=e.id)
+        return ts[int(hits[0])]
 
     def _image(self, e: EpisodeEntry, camera: str, index: int) -> np.ndarray:
         import cv2
@@ -577,8 +586,11 @@ class LeRobotBase:
             self._image_tables.clear()  # keep one image column in memory at a time
             table = read_parquet(e.data_file, ["index", key], episode=e.id)
             self._image_tables[cache_key] = table
-        idx = np.asarray(table.column("index").to_numpy(), dtype=np.int64)
-        hits = np.nonzero(idx == e.row_from + index)[0]
+        if e.row_from is None:
+            hits = [index] if index < table.num_rows else []
+        else:
+            idx = np.asarray(table.column("index").to_numpy(), dtype=np.int64)
+            hits = np.nonzero(idx == e.row_from + index)[0]
         if not len(hits):
             raise EpisodeError(f"frame {index} is not in the data file", path=e.data_file,
                                episode=e.id)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import errno
 import io
-import json
 import os
 import stat
 import struct
@@ -33,13 +32,10 @@ from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.records import (
-    Channel,
-    ChunkIndex,
     DataEnd,
     Footer,
     Metadata,
     MetadataIndex,
-    Schema,
     Statistics,
     SummaryOffset,
 )
@@ -116,7 +112,6 @@ def _tail(summary: list[tuple[int, bytes]], summary_start: int, *, with_offsets:
 def _copy_range(src, dst, length: int) -> None:
     """Copy ``length`` bytes from the current position of ``src`` to ``dst`` (kernel-side when
     the platform allows)."""
-    src.flush() if hasattr(src, "flush") and src.writable() else None
     dst.flush()
     in_fd, out_fd = src.fileno(), dst.fileno()
     in_off, out_off = src.tell(), dst.tell()
@@ -204,7 +199,7 @@ def append_metadata(path: str | Path, name: str, metadata: dict[str, str], *,
     if not all(isinstance(k, str) and isinstance(v, str) for k, v in metadata.items()):
         raise TypeError("MCAP metadata keys and values must be strings")
     try:
-        src = open(path, "rb")
+        src = open(path, "rb")  # noqa: SIM115 (closed by the with below)
     except OSError as e:
         raise AmendError(f"cannot read it ({e.strerror or e})", path=path) from None
     with src:
@@ -320,7 +315,7 @@ def recover_file(src: str | Path, dst: str | Path, *, force: bool = False) -> Re
     summary += [(Opcode.CHUNK_INDEX, _record_bytes(ci)) for ci in
                 sorted(idx.chunk_indexes, key=lambda c: c.chunk_start_offset)]
     summary += [(Opcode.METADATA_INDEX, _record_bytes(mi)) for mi in idx.metadata_indexes]
-    keep = rec.recovered_until
+    keep = rec.data_end_at if rec.data_end_at is not None else rec.recovered_until
     data_end = _record_bytes(DataEnd(data_section_crc=0))
     tail = _tail(summary, keep + len(data_end), with_offsets=True, with_crc=True)
     with open(src, "rb") as fsrc, atomic_path(dst) as tmp:
@@ -335,5 +330,4 @@ def recover_file(src: str | Path, dst: str | Path, *, force: bool = False) -> Re
     return rec
 
 
-__all__ = ["AmendError", "append_metadata", "recover_file", "write_label", "Channel",
-           "ChunkIndex", "Schema", "json"]
+__all__ = ["AmendError", "append_metadata", "recover_file", "write_label"]

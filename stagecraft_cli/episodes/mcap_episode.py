@@ -712,7 +712,8 @@ def write_episode(path: str | Path, rec: EpisodeRecording, *, force: bool = Fals
                            f"state has {n}")
     for cam, frames in rec.depth.items():
         if len(frames) != n:
-            raise BadInput(f"episode {rec.id}: depth {cam!r} has {len(frames)} frames, state has {n}")
+            raise BadInput(f"episode {rec.id}: depth {cam!r} has {len(frames)} frames, "
+                           f"state has {n}")
     if rec.action is not None and len(rec.action) != n:
         raise BadInput(f"episode {rec.id}: action has {len(rec.action)} rows, state has {n}")
     start = start_time_ns if start_time_ns is not None else rec.metadata.get("start_time_ns")

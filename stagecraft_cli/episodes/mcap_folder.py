@@ -187,7 +187,8 @@ class McapEpisodes:
                 src.warnings.extend(f"{src.path}: {w}" for w in warns)
             else:
                 bag = RosBag(src.path, src.files, src.id, camera_topics=self.camera_topics,
-                             recover=self.recover)
+                             recover=self.recover,
+                             indexes=[src.index] if src.index is not None else None)
                 src.bag = bag
                 label = JsonLabelStore(src.sidecar).read().get(src.id)
                 ep = bag.episode(label=label)

@@ -55,6 +55,8 @@ DATA_END_RECORD = RECORD_PREFIX + 4
 _U64 = struct.Struct("<Q")
 _PREFIX = struct.Struct("<BQ")
 _MSG_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+# Messages outside chunks are indexed as pseudo-chunks: runs of top-level records read raw.
+TOPLEVEL = "\x00top-level"
 
 
 class McapFileError(Exception):
@@ -82,6 +84,8 @@ class Recovery:
     start_ns: int | None = None
     end_ns: int | None = None
     reason: str = ""
+    data_complete: bool = False  # the data section is whole; only its index is damaged
+    data_end_at: int | None = None  # offset of the DataEnd record, when there is one
 
     @property
     def lost_bytes(self) -> int:
@@ -91,7 +95,12 @@ class Recovery:
         span = ""
         if self.start_ns is not None and self.end_ns is not None:
             span = f", {(self.end_ns - self.start_ns) / 1e9:.1f} s"
-        lost = f"; the last {_human_bytes(self.lost_bytes)} are unreadable" if self.lost_bytes else ""
+        if self.data_complete:
+            lost = "; only the index at its end is damaged"
+        elif self.lost_bytes:
+            lost = f"; the last {_human_bytes(self.lost_bytes)} are unreadable"
+        else:
+            lost = ""
         return (f"{self.reason or 'not finished'}: {self.messages} messages in "
                 f"{self.chunks} complete chunks are recoverable{span}{lost}")
 
@@ -294,6 +303,9 @@ class McapIndex:
                 self._read_summary(f, summary_start, size)
                 self.summary_ok = True
                 self._check_metadata_indexed(f, size)
+                stats = self.statistics
+                if not self.chunk_indexes and (stats is None or stats.message_count > 0):
+                    self._rebuild(f, size, complete=True)  # messages outside chunks: walk
                 return
             except (McapError, struct.error, ValueError, UnicodeDecodeError, KeyError):
                 pass  # fall through: treat like a cut file
@@ -357,6 +369,12 @@ class McapIndex:
         self.metadata_indexes = [MetadataIndex(offset=o, length=n, name=m.name)
                                  for o, n, m in walked.metadata]
         self._metadata_cache = {o: m for o, _, m in walked.metadata}
+        if not complete and walked.chunks and walked.data_end is None:
+            # The cut may have fallen among the last chunk's message indexes: scan that chunk.
+            last = walked.chunks[-1]
+            last.message_index_offsets = {}
+            last.message_index_length = 0
+            walked.index_counts[last.chunk_start_offset] = {}
         kept: list[ChunkIndex] = []
         dropped = 0
         counts: dict[int, int] = {}
@@ -380,7 +398,8 @@ class McapIndex:
             for cid, n in walked.index_counts.get(ci.chunk_start_offset, {}).items():
                 counts[cid] = counts.get(cid, 0) + n
             kept.append(ci)
-        self.chunk_indexes = sorted(kept, key=lambda c: (c.message_start_time, c.chunk_start_offset))
+        self.chunk_indexes = sorted(kept, key=lambda c: (c.message_start_time,
+                                                         c.chunk_start_offset))
         self._counts = counts
         if not complete:
             topic_counts: dict[str, int] = {}
@@ -394,7 +413,8 @@ class McapIndex:
                 message_counts=topic_counts,
                 start_ns=min((c.message_start_time for c in kept), default=None),
                 end_ns=max((c.message_end_time for c in kept), default=None),
-                reason=walked.stop_reason or "no valid footer")
+                reason=walked.stop_reason or "no valid footer",
+                data_complete=walked.data_end is not None, data_end_at=walked.data_end)
 
     def _scan_chunk(self, buf: bytes) -> dict[int, list[tuple[int, int]]]:
         """Schemas and channels inside a chunk are registered; returns its message entries."""
@@ -456,6 +476,13 @@ class McapIndex:
         key = (str(self.path), self._identity, ci.chunk_start_offset)
         data = CHUNK_CACHE.get(key)
         if data is not None:
+            return data
+        if ci.compression == TOPLEVEL:
+            f.seek(ci.chunk_start_offset)
+            data = f.read(ci.chunk_length)
+            if len(data) != ci.chunk_length:
+                raise McapError("file cut short")
+            CHUNK_CACHE.put(key, data)
             return data
         _opcode, body = _read_record_at(f, ci.chunk_start_offset, Opcode.CHUNK)
         h = _chunk_header(body)
@@ -541,7 +568,8 @@ class McapIndex:
                 for k in reversed(cc.chunks):
                     entries = self._entries(f, cc, k, channel_id)
                     if from_end < seen + len(entries):
-                        return self._message_at(f, k, entries[len(entries) - 1 - (from_end - seen)][1])
+                        j = len(entries) - 1 - (from_end - seen)
+                        return self._message_at(f, k, entries[j][1])
                     seen += len(entries)
         raise IndexError(f"message {index} of channel {channel_id} not found in its chunks")
 
@@ -624,6 +652,7 @@ def _walk(f, size: int) -> _Walked:
     w = _Walked()
     pos = len(MAGIC)
     last_chunk: ChunkIndex | None = None
+    run: ChunkIndex | None = None  # the current run of top-level messages
     while True:
         if pos + RECORD_PREFIX > size:
             if pos < size or w.data_end is None:
@@ -635,6 +664,31 @@ def _walk(f, size: int) -> _Walked:
         if end > size:
             w.stop_reason = "truncated"
             break
+        if opcode == Opcode.MESSAGE:
+            head = f.read(_MSG_HEAD.size)
+            if len(head) < _MSG_HEAD.size:
+                w.stop_reason = "truncated"
+                break
+            _cid, _seq, log_time, _pub = _MSG_HEAD.unpack(head)
+            if run is None:
+                run = ChunkIndex(message_start_time=log_time, message_end_time=log_time,
+                                 chunk_start_offset=pos, chunk_length=0,
+                                 message_index_offsets={}, message_index_length=0,
+                                 compression=TOPLEVEL, compressed_size=0, uncompressed_size=0)
+                w.chunks.append(run)
+                w.index_counts[pos] = {}
+            run.message_start_time = min(run.message_start_time, log_time)
+            run.message_end_time = max(run.message_end_time, log_time)
+            run.chunk_length = end - run.chunk_start_offset
+            run.compressed_size = run.uncompressed_size = run.chunk_length
+            pos = end
+            w.good_until = pos
+            continue
+        if run is not None and opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+            # inside a run, schema and channel records stay in it (its scan registers them)
+            run.chunk_length = end - run.chunk_start_offset
+            run.compressed_size = run.uncompressed_size = run.chunk_length
+        run = None if opcode not in (Opcode.SCHEMA, Opcode.CHANNEL) else run
         try:
             if opcode == Opcode.CHUNK:
                 head = f.read(min(length, 4096))
@@ -676,8 +730,8 @@ def _walk(f, size: int) -> _Walked:
                 w.stop_reason = "truncated (summary without data end)"
                 break
             else:
-                last_chunk = None if opcode != Opcode.MESSAGE else last_chunk
-            # Opcode.MESSAGE / ATTACHMENT / unknown records at top level: skipped.
+                last_chunk = None
+            # ATTACHMENT and unknown records at top level: skipped.
         except (McapError, struct.error, UnicodeDecodeError, ValueError):
             w.stop_reason = "truncated (a record is unreadable)"
             break

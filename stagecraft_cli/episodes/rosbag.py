@@ -223,16 +223,22 @@ class RosBag:
     camera_topics: Sequence[str] | None = None
     recover: bool = False
     warnings: list[str] = field(default_factory=list)
+    indexes: list[McapIndex] | None = None  # already opened, else opened from ``files``
 
     def __post_init__(self):
-        indexes = [McapIndex.open(f, recover=self.recover) for f in self.files]
-        indexes.sort(key=lambda ix: min((c.message_start_time for c in ix.chunk_indexes),
-                                        default=0))
-        self.indexes = indexes
-        for ix in indexes:
-            if ix.recovery is not None:
-                self.warnings.append(f"{ix.path}: {ix.recovery.describe()}; read what was "
-                                     "recovered")
+        if self.indexes is None:
+            opened = [McapIndex.open(f, recover=self.recover) for f in self.files]
+            for ix in opened:
+                if ix.recovery is not None:
+                    self.warnings.append(f"{ix.path}: {ix.recovery.describe()}; reading the "
+                                         "recovered part")
+        else:
+            opened = list(self.indexes)
+        opened.sort(key=lambda ix: min((c.message_start_time for c in ix.chunk_indexes),
+                                       default=0))
+        self.indexes = opened
+        indexes = opened
+        self._episode: Episode | None = None
         self.decoders = _Decoders()
         self._topics: dict[str, _Topic] = {}
         self._types: dict[str, str] = {}
@@ -403,6 +409,12 @@ class RosBag:
     # ---- the episode --------------------------------------------------------------------------
 
     def episode(self, *, label: LabelRecord | None = None) -> Episode:
+        """The bag as an Episode (built once; warnings collect in ``self.warnings``)."""
+        if self._episode is None:
+            self._episode = self._make_episode(label)
+        return self._episode
+
+    def _make_episode(self, label: LabelRecord | None) -> Episode:
         for info in self.topics():
             if not info.decodes:
                 self.warnings.append(f"channel {info.topic} ({info.type}) skipped: {info.error}")

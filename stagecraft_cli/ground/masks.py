@@ -58,6 +58,8 @@ def mask_from_box_depth(depth: np.ndarray, box_xyxy: tuple[float, float, float, 
     plane = None
     if ring.sum() >= 30:
         p_ring, _ = geo.mask_points_camera(K, depth, ring, distortion)
+        if len(p_ring) > 3000:  # a plane needs few points; keep the fit fast
+            p_ring = p_ring[np.linspace(0, len(p_ring) - 1, 3000).astype(int)]
         plane = geo.fit_plane_ransac(geo.transform_points(base_T_camera, p_ring))
     if plane is not None and plane[0][2] > 0.9:  # a roughly horizontal support
         n, d = plane

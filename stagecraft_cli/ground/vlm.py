@@ -48,7 +48,11 @@ ANSWER_SCHEMA: dict[str, Any] = {
 
 
 def _prompt_file(name: str) -> str:
-    path = PROMPTS / name
+    """A template from ``$STAGECRAFT_PROMPTS`` (a user's edited copies) if it has it, else ours."""
+    import os
+
+    user = os.environ.get("STAGECRAFT_PROMPTS")
+    path = Path(user) / name if user and (Path(user) / name).is_file() else PROMPTS / name
     if not path.is_file():
         raise BadInput("prompt template is missing", path=path)
     return path.read_text(encoding="utf-8")

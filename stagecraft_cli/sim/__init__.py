@@ -18,3 +18,7 @@ def ensure_gl() -> None:
         os.environ["MUJOCO_GL"] = "egl"
     if os.environ.get("MUJOCO_GL") == "egl":
         os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+
+# MuJoCo reads MUJOCO_GL when it is first imported: set it as soon as this package is.
+ensure_gl()

@@ -75,7 +75,7 @@ CATALOG: dict[str, ObjectSpec] = {o.name: o for o in [
     _o("yellow_block", "a yellow wooden block", "box", (0.025, 0.025, 0.025),
        (0.92, 0.78, 0.08, 1), 0.1, "task"),
     # confusers (lookalikes of the red cup or the yellow block)
-    _o("orange_cup", "an orange plastic cup", "cup", (0.034, 0.012, 0.10), (0.95, 0.38, 0.05, 1),
+    _o("orange_cup", "an orange plastic cup", "cup", (0.032, 0.012, 0.095), (0.95, 0.38, 0.05, 1),
        0.12, "confuser"),
     _o("pink_cup", "a pink plastic cup", "cup", (0.035, 0.012, 0.09), (0.92, 0.30, 0.50, 1), 0.12,
        "confuser"),

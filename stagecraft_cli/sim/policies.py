@@ -114,7 +114,8 @@ def blobs(mask: np.ndarray, depth: np.ndarray, calib, min_area: int = 12) -> lis
         pts = deproject(depth, calib, m)
         if len(pts) < min_area:
             continue
-        out.append(Blob(m, int(stats[i, cv2.CC_STAT_AREA]), pts, float(np.percentile(pts[:, 2], 97))))
+        top = float(np.percentile(pts[:, 2], 97))
+        out.append(Blob(m, int(stats[i, cv2.CC_STAT_AREA]), pts, top))
     return sorted(out, key=lambda b: -b.area)
 
 

@@ -209,8 +209,9 @@ def build_model(objects: list[ObjectSpec], *, physical_grasp: bool = False,
 
     wb = spec.worldbody
     G = mujoco.mjtGeom
-    wb.add_light(name="sun", pos=[0.4, 0, 2.0], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
-                 diffuse=[0.5, 0.5, 0.5], castshadow=False)
+    wb.add_light(name="sun", pos=[0.4, 0, 2.0], dir=[0, 0, -1],
+                 type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, diffuse=[0.5, 0.5, 0.5],
+                 castshadow=False)
     wb.add_geom(name="floor", type=G.mjGEOM_PLANE, size=[3, 3, 0.1], pos=[0, 0, -0.75],
                 rgba=[0.35, 0.36, 0.38, 1], contype=0, conaffinity=0)
     # the table collides as a plane (cheap contacts; objects never leave the top) and renders

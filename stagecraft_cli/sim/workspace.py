@@ -30,15 +30,11 @@ from stagecraft_cli.sim.catalog import (
     resolve_preset,
     scene_objects,
 )
+from stagecraft_cli.sim.placement import place
 
 CONTROL_DT = 0.02
 SUBSTEPS = int(round(CONTROL_DT / S.PHYSICS_DT))
 
-# where objects may stand (base frame, m); top-down grasps fail beyond ~0.72 m from the base
-REGION_X = (0.34, 0.68)
-REGION_Y = (-0.26, 0.26)
-REACH = 0.69
-CLEARANCE = 0.015  # m between footprints of objects placed freely
 
 
 @dataclass
@@ -95,8 +91,8 @@ class Workspace:
         self.object_names: tuple[str, ...] = scene_objects(self.task, tuple(objects))
         self.distractors: tuple[str, ...] = self.object_names[2:]
         self.specs: dict[str, ObjectSpec] = {n: get_object(n) for n in self.object_names}
-        self.model = S.build_model(list(self.specs.values()), physical_grasp=grasp_mode == "physical",
-                                   max_render=max_render)
+        self.model = S.build_model(list(self.specs.values()),
+                                   physical_grasp=grasp_mode == "physical", max_render=max_render)
         self.data = mujoco.MjData(self.model)
         m = self.model
         self._arm_qadr = np.array([m.joint(j).qposadr[0] for j in S.ARM_JOINTS])
@@ -132,7 +128,7 @@ class Workspace:
         self.attached: str | None = None
         self._gripper_cmd = S.MAX_FINGER
         self._bin_drops = 0
-        self.placements = self._place(np.random.default_rng(self.seed))
+        self.placements = place(self.task, self.object_names, self.seed)
         self.reset()
 
     # ------------------------------------------------------------------ construction
@@ -140,88 +136,6 @@ class Workspace:
     def from_preset(cls, task: str, preset: str, seed: int = 0, **kw) -> Workspace:
         t = get_task(task)
         return cls(t, resolve_preset(t, preset), seed, **kw)
-
-    def _place(self, rng: np.random.Generator) -> dict[str, tuple[float, float, float]]:
-        """Seeded, collision-free (x, y, yaw) for every object, all within reach."""
-        target, container = self.task.task_objects
-        order = [target, container]
-        order += [n for n in self.distractors if self.specs[n].placement == "between"]
-        order += [n for n in self.distractors if self.specs[n].placement == "beside"]
-        order += [n for n in self.distractors if self.specs[n].placement == "free"]
-        for _attempt in range(60):
-            placed: dict[str, tuple[float, float, float]] = {}
-            ok = True
-            for n in order:
-                pose = self._sample(n, placed, rng)
-                if pose is None:
-                    ok = False
-                    break
-                placed[n] = pose
-            if ok:
-                return placed
-        raise BadInput("cannot place objects " + ", ".join(self.object_names)
-                       + " on the table without collision; use fewer or smaller objects")
-
-    def _sample(self, name: str, placed, rng) -> tuple[float, float, float] | None:
-        spec = self.specs[name]
-        target, container = self.task.task_objects
-        r = spec.radius
-        for _ in range(300):
-            yaw = float(rng.uniform(-math.pi, math.pi))
-            if name == container and target in placed:
-                tx, ty, _ = placed[target]
-                ang = rng.uniform(-math.pi, math.pi)
-                d = rng.uniform(0.27, 0.40)
-                x, y = tx + d * math.cos(ang), ty + d * math.sin(ang)
-            elif spec.placement == "between" and target in placed and container in placed:
-                (tx, ty, _), (cx, cy, _) = placed[target], placed[container]
-                s = rng.uniform(0.42, 0.58)
-                dx, dy = cx - tx, cy - ty
-                L = math.hypot(dx, dy)
-                off = rng.uniform(-0.02, 0.02)
-                x, y = tx + s * dx - off * dy / L, ty + s * dy + off * dx / L
-                yaw = math.atan2(dy, dx) + math.pi / 2 + rng.uniform(-0.3, 0.3)
-            elif spec.placement == "beside" and target in placed:
-                tx, ty, _ = placed[target]
-                ang = rng.uniform(-math.pi, math.pi)
-                d = self.specs[target].radius + r * 0.8 + rng.uniform(0.004, 0.012)
-                x, y = tx + d * math.cos(ang), ty + d * math.sin(ang)
-                yaw = ang
-            else:
-                x, y = rng.uniform(*REGION_X), rng.uniform(*REGION_Y)
-            if not self._fits(name, x, y, yaw, placed):
-                continue
-            return (float(x), float(y), float(yaw))
-        return None
-
-    def _fits(self, name, x, y, yaw, placed) -> bool:
-        spec = self.specs[name]
-        r = spec.radius
-        lim = 0.0 if spec.placement in ("between", "beside") else r * 0.5
-        if not (REGION_X[0] - 0.04 + lim <= x <= REGION_X[1] + 0.04 - lim
-                and REGION_Y[0] - 0.08 + lim <= y <= REGION_Y[1] + 0.08 - lim):
-            return False
-        if math.hypot(x, y) > REACH:
-            return False
-        for other, (ox, oy, _) in placed.items():
-            need = r + self.specs[other].radius + CLEARANCE
-            if spec.placement == "beside" and other == self.task.target:
-                # tight beside the target: only the footprints (box corners included) must not
-                # overlap at the sampled yaw
-                need = self._beside_gap(spec, yaw, x, y, ox, oy) + self.specs[other].radius
-            if math.hypot(x - ox, y - oy) < need:
-                return False
-        return True
-
-    @staticmethod
-    def _beside_gap(spec: ObjectSpec, yaw, x, y, ox, oy) -> float:
-        """Extent of ``spec`` towards (ox, oy) at this yaw, plus 3 mm."""
-        if spec.shape != "box":
-            return spec.radius + 0.003
-        ang = math.atan2(oy - y, ox - x) - yaw
-        hx, hy = spec.size[0], spec.size[1]
-        ext = min(hx / max(abs(math.cos(ang)), 1e-6), hy / max(abs(math.sin(ang)), 1e-6))
-        return ext + 0.003
 
     def reset(self) -> Observation:
         """Back to the seeded initial scene (arm at home, gripper open), settled for 0.2 s."""
@@ -465,19 +379,20 @@ class Workspace:
         r.update_scene(self.data, camera=camera)
         rgb = r.render().copy()
         dep = seg = None
-        if depth or segmentation:
+        if segmentation:
             r.enable_segmentation_rendering()
             raw = r.render()
             r.disable_segmentation_rendering()
             hit = (raw[:, :, 0] >= 0) & (raw[:, :, 1] == int(self._mj.mjtObj.mjOBJ_GEOM))
-            if segmentation:
-                seg = np.zeros((height, width), dtype=np.uint16)
-                seg[hit] = self._geom_seg[raw[:, :, 0][hit]]
-            if depth:
-                r.enable_depth_rendering()
-                dep = r.render().astype(np.float32)
-                r.disable_depth_rendering()
-                dep[~hit] = 0.0
+            seg = np.zeros((height, width), dtype=np.uint16)
+            seg[hit] = self._geom_seg[raw[:, :, 0][hit]]
+        if depth:
+            r.enable_depth_rendering()
+            dep = r.render().astype(np.float32)
+            r.disable_depth_rendering()
+            # nothing drawn there: the far clipping plane
+            far = float(self.model.vis.map.zfar * self.model.stat.extent)
+            dep[dep >= 0.999 * far] = 0.0
         return CameraFrame(rgb=rgb, depth=dep, segmentation=seg,
                            calibration=calibration(self.model, self.data, camera, width, height))
 

@@ -11,6 +11,7 @@ rendered RGB-D with the ``sim`` detector (exact masks) and compared with its tru
   top surface);
 - ``reference``: the authors' method: the centre of the detection box, one depth pixel there,
   deprojected (skipped when that pixel has no depth);
+- ``box only``: the same, given only the box (as from a VLM): the mask is rebuilt from depth;
 - ``mask mean``: the plain mean of the deprojected mask points (for context).
 
 Horizontal error is the XY distance in mm. Vertical error compares the grasp height with the
@@ -62,7 +63,7 @@ def reference_point(depth: np.ndarray, box, calib) -> np.ndarray | None:
 def measure(seeds, width: int = 640, height: int = 480) -> list[dict]:
     """One row per (scene, object): true position and each method's estimate."""
     from stagecraft_cli.ground import geometry as geo
-    from stagecraft_cli.ground.detectors import Query, SimDetector
+    from stagecraft_cli.ground.detectors import Candidate, Query, SimDetector
     from stagecraft_cli.ground.run import locate
     from stagecraft_cli.sim.workspace import Workspace
 
@@ -93,6 +94,9 @@ def measure(seeds, width: int = 640, height: int = 480) -> list[dict]:
                 loc = locate(depth, calib, c)
                 if loc.grasp is not None:
                     row["ours"] = list(loc.grasp.position)
+                boxed = locate(depth, calib, Candidate(n, 1.0, c.box_xyxy, mask=None))
+                if boxed.grasp is not None:
+                    row["box_only"] = list(boxed.grasp.position)
                 ref = reference_point(depth, c.box_xyxy, calib)
                 row["reference"] = None if ref is None else ref.tolist()
                 p_cam, _ = geo.mask_points_camera(calib.K(), depth, c.mask)
@@ -116,7 +120,7 @@ def horizontal_errors_mm(rows: list[dict], key: str) -> np.ndarray:
 def summary(rows: list[dict]) -> dict:
     vis = [r for r in rows if r.get("visible")]
     out = {"scenes": len({r["seed"] for r in rows}), "objects": len(rows), "visible": len(vis)}
-    for key in ("ours", "reference", "mask_mean"):
+    for key in ("ours", "box_only", "reference", "mask_mean"):
         e = horizontal_errors_mm(rows, key)
         ok = e[np.isfinite(e)]
         out[key] = {"median_mm": float(np.median(ok)) if ok.size else None,
@@ -143,7 +147,8 @@ def print_summary(s: dict, seconds: float) -> None:
     print(f"{s['scenes']} scenes, {s['objects']} objects, {s['visible']} visible "
           f"({seconds:.1f} s)")
     print(f"{'method':<12}{'median':>9}{'mean':>9}{'p90':>9}{'no est.':>9}   horizontal, mm")
-    for key, label in (("ours", "ours"), ("reference", "reference"), ("mask_mean", "mask mean")):
+    for key, label in (("ours", "ours"), ("box_only", "box only"), ("reference", "reference"),
+                       ("mask_mean", "mask mean")):
         m = s[key]
         print(f"{label:<12}{m['median_mm']:>9.1f}{m['mean_mm']:>9.1f}{m['p90_mm']:>9.1f}"
               f"{m['no_estimate']:>9}")
@@ -151,7 +156,8 @@ def print_summary(s: dict, seconds: float) -> None:
     print(f"ours, grasp height vs true top: median {s['ours']['median_top_error_mm']:.1f} mm")
     print("by shape (median horizontal, mm):")
     for shape, d in s["by_shape"].items():
-        print(f"  {shape:<10} n={d['n']:<4} ours {d['ours']:6.1f}   reference {d['reference']:6.1f}")
+        print(f"  {shape:<10} n={d['n']:<4} ours {d['ours']:6.1f}   "
+              f"reference {d['reference']:6.1f}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import random
 import statistics
 import sys
@@ -97,6 +98,7 @@ def _compat_transport(counter: dict) -> httpx.MockTransport:
 
 def bench_vlm_bytes(n: int) -> dict:
     eps = episodes(n)
+    os.environ.setdefault("GEMINI_API_KEY", "bench-no-network")  # build() only, never sent
     provider = GeminiProvider("gemini-2.5-pro", base_url="http://unused")
     scene = Frames(999).frame("front", 0)
     t0 = time.perf_counter()
