@@ -21,7 +21,8 @@ class StageCraftError(Exception):
 
     exit_code = EXIT_BAD_INPUT
 
-    def __init__(self, message: str, *, path: str | Path | None = None, exit_code: int | None = None):
+    def __init__(self, message: str, *, path: str | Path | None = None,
+                 exit_code: int | None = None):
         self.path = None if path is None else str(path)
         self.message = f"{self.path}: {message}" if self.path else message
         if exit_code is not None:

@@ -20,9 +20,9 @@ OUTCOME_BGR = {Outcome.success: (60, 170, 60), Outcome.failure: (50, 50, 210),
 
 def label_text(e: Episode) -> str:
     if e.label is None:
-        rec = f" (data says {e.recorded_outcome.value})" if e.recorded_outcome else ""
+        rec = f" (data: {e.recorded_outcome.value})" if e.recorded_outcome else ""
         return "unlabelled" + rec
-    return f"{e.label.outcome.value} by {e.label.source}"
+    return f"{e.label.outcome.value} ({e.label.source})"
 
 
 def episode_table(eset, episodes: list[Episode], console: Console | None = None) -> None:

@@ -127,6 +127,14 @@ def from_data(episodes: list[Episode]) -> list[Update]:
             if e.recorded_outcome in (Outcome.success, Outcome.failure)]
 
 
+def data_source(eset, episodes: list[Episode]) -> str:
+    """The label source for outcomes taken from the data: 'data:<where it was recorded>'."""
+    default = "next.success" if eset.format.startswith("lerobot") else "episode-metadata"
+    wheres = {e.metadata.get("outcome_source") or default for e in episodes
+              if e.recorded_outcome in (Outcome.success, Outcome.failure)}
+    return "data:" + ",".join(sorted(wheres))
+
+
 def _inventory(objects: list[str], descriptions: dict[str, str] | None, old: Inventory | None,
                source: str) -> Inventory:
     """A new inventory; poses and descriptions of objects that stay are kept."""

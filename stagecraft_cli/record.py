@@ -70,8 +70,14 @@ class RecordSettings:
 # ---------------------------------------------------------------------------- configurations
 def config_from_objects(objects: list[str], episodes: int, seed: int,
                         name: str | None = None) -> SceneConfig:
+    """A configuration named after its objects (``orange_cup-tall_bottle``) unless named."""
     objs = tuple(o.strip() for o in objects if o.strip())
-    return SceneConfig(name or ("+".join(objs) if objs else "none"), objs, episodes, seed)
+    if name is None:
+        name = "-".join(objs) if objs else "none"
+        if len(name) > 64:
+            h = hashlib.sha256(name.encode()).hexdigest()[:8]
+            name = f"{objs[0][:40]}-and-{len(objs) - 1}-more-{h}"
+    return SceneConfig(name, objs, episodes, seed)
 
 
 def config_from_preset(task: str, preset: str, episodes: int, seed: int) -> SceneConfig:
@@ -165,6 +171,7 @@ def validate(settings: RecordSettings, configs: list[SceneConfig]) -> None:
         raise BadInput("no scene configurations (give --preset, --objects or --config)")
     names = [c.name for c in configs]
     for c in configs:
+        scene_objects(task, c.distractors)  # unknown or repeated names first
         if not _NAME_RE.match(c.name):
             raise BadInput(f"configuration name {c.name!r} must be letters, digits, '_', '.', "
                            "'-' (at most 64)")

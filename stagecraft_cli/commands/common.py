@@ -44,7 +44,7 @@ def refuse_existing(paths: list[Path], *, force: bool) -> None:
 
 
 def split_names(text: str | None) -> list[str]:
-    """'red_cup, blue_bowl' -> ['red_cup', 'blue_bowl'] (empty items dropped, order kept, unique)."""
+    """'red_cup, blue_bowl' -> ['red_cup', 'blue_bowl'] (empties dropped, order kept, unique)."""
     if not text:
         return []
     seen: dict[str, None] = {}

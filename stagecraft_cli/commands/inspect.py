@@ -20,8 +20,8 @@ from stagecraft_cli.commands.common import (
 def register(app: typer.Typer) -> None:
     @app.command("inspect")
     def inspect_cmd(
-        path: Path = typer.Argument(..., help="A LeRobot dataset folder, an .mcap file, a folder of "
-                                    ".mcap episodes, or a ROS 2 bag."),
+        path: Path = typer.Argument(..., help="A LeRobot dataset folder, an .mcap file, a "
+                                    "folder of .mcap episodes, or a ROS 2 bag."),
         as_json: bool = typer.Option(False, "--json", help="Print the episodes as JSON on stdout."),
         frames: Path | None = typer.Option(None, "--frames", metavar="DIR",
                                            help="Write each episode's first frame per camera as "

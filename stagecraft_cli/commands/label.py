@@ -88,8 +88,7 @@ def register(app: typer.Typer) -> None:
             if not updates:
                 raise BadInput("no outcome is recorded in the data (no next.success feature "
                                "or MCAP outcome metadata)", path=path)
-            fields = {e.metadata.get("outcome_field", "recorded") for e in episodes}
-            source, where = "data:" + ",".join(sorted(fields)), None
+            source, where = labeling.data_source(eset, episodes), None
 
         counts = labeling.apply_updates(eset, episodes, updates, source=source, force=force,
                                         where=where)

@@ -132,10 +132,14 @@ class LeRobotV21Dataset(LeRobotBase):
         for e in entries:
             try:
                 md = pq.read_metadata(e.data_file)
-                col = md.schema.to_arrow_schema().get_field_index("next.success")
-                maxes = [md.row_group(g).column(col).statistics for g in range(md.num_row_groups)]
-                if col >= 0 and maxes and all(s is not None and s.has_min_max for s in maxes):
-                    out[e.index] = any(bool(s.max) for s in maxes)
+                stats = []
+                for g in range(md.num_row_groups):
+                    rg = md.row_group(g)
+                    for j in range(rg.num_columns):
+                        if rg.column(j).path_in_schema == "next.success":
+                            stats.append(rg.column(j).statistics)
+                if stats and all(s is not None and s.has_min_max for s in stats):
+                    out[e.index] = any(bool(s.max) for s in stats)
                     continue
             except Exception:  # noqa: BLE001 - fall back to reading the column
                 pass

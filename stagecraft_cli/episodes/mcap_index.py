@@ -45,7 +45,6 @@ from mcap.records import (
     Schema,
     Statistics,
 )
-from mcap.stream_reader import StreamReader
 
 MAGIC = b"\x89MCAP0\r\n"
 RECORD_PREFIX = 9  # opcode (1) + length (8)
@@ -204,15 +203,80 @@ def _read_record_at(f, offset: int, expect: int | None = None) -> tuple[int, byt
     return opcode, body
 
 
+class _Buf:
+    """A cursor over a record body, for the record kinds read often (summary, metadata)."""
+
+    __slots__ = ("b", "p")
+
+    def __init__(self, b: bytes):
+        self.b, self.p = b, 0
+
+    def u16(self) -> int:
+        (v,) = struct.unpack_from("<H", self.b, self.p)
+        self.p += 2
+        return v
+
+    def u32(self) -> int:
+        (v,) = struct.unpack_from("<I", self.b, self.p)
+        self.p += 4
+        return v
+
+    def u64(self) -> int:
+        (v,) = struct.unpack_from("<Q", self.b, self.p)
+        self.p += 8
+        return v
+
+    def raw(self, n: int) -> bytes:
+        if self.p + n > len(self.b):
+            raise McapError("record field runs past the end of its record")
+        v = self.b[self.p:self.p + n]
+        self.p += n
+        return v
+
+    def str(self) -> str:
+        return self.raw(self.u32()).decode()
+
+    def str_map(self) -> dict[str, str]:
+        end = self.p + self.u32()
+        out = {}
+        while self.p < end:
+            k = self.str()
+            out[k] = self.str()
+        return out
+
+
 def _parse_body(opcode: int, body: bytes):
-    """Parse a record body with mcap's own record classes."""
-    stream = ReadDataStream(io.BytesIO(body))
-    cls = {
-        Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel,
-        Opcode.METADATA: Metadata, Opcode.METADATA_INDEX: MetadataIndex,
-        Opcode.CHUNK_INDEX: ChunkIndex, Opcode.STATISTICS: Statistics,
-    }[opcode]
-    return cls.read(stream)
+    """Parse a record body (what mcap's record classes hold)."""
+    b = _Buf(body)
+    if opcode == Opcode.CHUNK_INDEX:
+        start, end, offset, length = b.u64(), b.u64(), b.u64(), b.u64()
+        n = b.u32() // 10
+        flat = struct.unpack_from("<" + "HQ" * n, body, b.p)
+        b.p += 10 * n
+        return ChunkIndex(message_start_time=start, message_end_time=end,
+                          chunk_start_offset=offset, chunk_length=length,
+                          message_index_offsets=dict(zip(flat[0::2], flat[1::2], strict=True)),
+                          message_index_length=b.u64(), compression=b.str(),
+                          compressed_size=b.u64(), uncompressed_size=b.u64())
+    if opcode == Opcode.CHANNEL:
+        cid, sid = b.u16(), b.u16()
+        topic, enc = b.str(), b.str()
+        return Channel(id=cid, schema_id=sid, topic=topic, message_encoding=enc,
+                       metadata=b.str_map())
+    if opcode == Opcode.SCHEMA:
+        sid, name, enc = b.u16(), b.str(), b.str()
+        return Schema(id=sid, name=name, encoding=enc, data=b.raw(b.u32()))
+    if opcode == Opcode.METADATA_INDEX:
+        return MetadataIndex(offset=b.u64(), length=b.u64(), name=b.str())
+    if opcode == Opcode.METADATA:
+        name = b.str()
+        return Metadata(name=name, metadata=b.str_map())
+    cls = {Opcode.HEADER: Header, Opcode.STATISTICS: Statistics}[opcode]
+    return cls.read(ReadDataStream(io.BytesIO(body)))
+
+
+_SUMMARY_KINDS = (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.CHUNK_INDEX, Opcode.METADATA_INDEX,
+                  Opcode.STATISTICS)
 
 
 def _parse_message_index(body: bytes) -> tuple[int, list[tuple[int, int]]]:
@@ -303,6 +367,7 @@ class McapIndex:
                 self._read_summary(f, summary_start, size)
                 self.summary_ok = True
                 self._check_metadata_indexed(f, size)
+                self._preload_metadata(f)
                 stats = self.statistics
                 if not self.chunk_indexes and (stats is None or stats.message_count > 0):
                     self._rebuild(f, size, complete=True)  # messages outside chunks: walk
@@ -333,24 +398,40 @@ class McapIndex:
 
     def _read_summary(self, f, summary_start: int, size: int) -> None:
         f.seek(summary_start)
-        buf = f.read(size - summary_start)
-        for record in StreamReader(io.BytesIO(buf), skip_magic=True).records:
-            if isinstance(record, Schema):
-                self.schemas[record.id] = record
-            elif isinstance(record, Channel):
-                self.channels[record.id] = record
-            elif isinstance(record, ChunkIndex):
-                self.chunk_indexes.append(record)
-            elif isinstance(record, MetadataIndex):
-                self.metadata_indexes.append(record)
-            elif isinstance(record, Statistics):
-                self.statistics = record
+        buf = f.read(size - len(MAGIC) - FOOTER_RECORD - summary_start)
+        pos, n = 0, len(buf)
+        while pos < n:
+            if pos + RECORD_PREFIX > n:
+                raise McapError("summary section ends inside a record")
+            opcode, length = _PREFIX.unpack_from(buf, pos)
+            end = pos + RECORD_PREFIX + length
+            if end > n:
+                raise McapError("summary section ends inside a record")
+            if opcode in _SUMMARY_KINDS:
+                rec = _parse_body(opcode, buf[pos + RECORD_PREFIX:end])
+                if opcode == Opcode.SCHEMA:
+                    self.schemas[rec.id] = rec
+                elif opcode == Opcode.CHANNEL:
+                    self.channels[rec.id] = rec
+                elif opcode == Opcode.CHUNK_INDEX:
+                    self.chunk_indexes.append(rec)
+                elif opcode == Opcode.METADATA_INDEX:
+                    self.metadata_indexes.append(rec)
+                else:
+                    self.statistics = rec
+            pos = end
         self.chunk_indexes.sort(key=lambda c: (c.message_start_time, c.chunk_start_offset))
         if self.statistics is not None:
             self._counts = dict(self.statistics.channel_message_counts)
         if self.chunk_indexes and not self.channels:
-            # A summary with chunk indexes but without its channels: rebuild channels by walking.
             raise McapError("summary lists chunks but no channels")
+
+    def _preload_metadata(self, f, prefix: str = "stagecraft.") -> None:
+        """Read our own (small) metadata records now, while the file is open."""
+        for mi in self.metadata_indexes:
+            if mi.name.startswith(prefix) and mi.offset not in self._metadata_cache:
+                opcode, body = _read_record_at(f, mi.offset, Opcode.METADATA)
+                self._metadata_cache[mi.offset] = _parse_body(opcode, body)
 
     def _check_metadata_indexed(self, f, size: int) -> None:
         """A summary that counts metadata records it does not index: find them by walking."""

@@ -37,8 +37,8 @@ class Label(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     outcome: Outcome
-    source: str = Field(description="who or what set it: 'human:<user>', 'sim', 'data:next.success', "
-                        "'import:<file>', 'model:<spec>'")
+    source: str = Field(description="who or what set it: 'human:<user>', 'sim', "
+                        "'data:next.success', 'import:<file>', 'model:<spec>'")
     set_at: datetime = Field(default_factory=utc_now)
     note: str | None = None
 
@@ -99,7 +99,8 @@ class CameraCalibration(BaseModel):
     distortion_model: str = "none"
     distortion: list[float] = Field(default_factory=list)
     base_T_camera: list[list[float]] | None = Field(
-        default=None, description="4x4 row-major, camera (OpenCV optical) frame to robot base frame")
+        default=None,
+        description="4x4 row-major, camera (OpenCV optical) frame to robot base frame")
     depth_scale: float = Field(1.0, description="metres per unit of the stored depth values")
     frame_id: str | None = None
 
@@ -197,7 +198,9 @@ class EpisodeSet(Protocol):
 
     def episodes(self) -> list[Episode]: ...
 
-    def first_frames(self, cameras: list[str] | None = None) -> Iterator[tuple[str, str, np.ndarray]]:
+    def first_frames(
+        self, cameras: list[str] | None = None
+    ) -> Iterator[tuple[str, str, np.ndarray]]:
         """Yield (episode id, camera, RGB first frame) decoding only what that needs."""
         ...
 

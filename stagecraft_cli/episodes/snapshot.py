@@ -51,11 +51,12 @@ class Snapshot(BaseModel):
 def sidecar_for(png: str | Path) -> Path:
     """``now.png`` -> ``now.snapshot.json``."""
     p = Path(png)
-    return p.with_name(p.name[: -len(p.suffix)] + SUFFIX) if p.suffix else p.with_name(p.name + SUFFIX)
+    stem = p.name[: -len(p.suffix)] if p.suffix else p.name
+    return p.with_name(stem + SUFFIX)
 
 
 def load_snapshot(path: str | Path) -> tuple[Snapshot, Path]:
-    """Load from ``now.snapshot.json`` or from ``now.png`` with its sidecar. Returns (snapshot, dir)."""
+    """Load ``now.snapshot.json``, or ``now.png``'s sidecar. Returns (snapshot, its folder)."""
     p = Path(path)
     js = p if p.name.endswith(SUFFIX) else sidecar_for(p)
     if not js.is_file():

@@ -82,7 +82,7 @@ CATALOG: dict[str, ObjectSpec] = {o.name: o for o in [
     _o("red_block", "a red wooden block", "box", (0.03, 0.03, 0.03), (0.80, 0.06, 0.05, 1), 0.12,
        "confuser"),
     _o("red_apple", "a red apple", "sphere", (0.038,), (0.70, 0.08, 0.06, 1), 0.15, "confuser"),
-    _o("lemon", "a yellow lemon", "sphere", (0.03,), (0.95, 0.85, 0.15, 1), 0.1, "confuser"),
+    _o("lemon", "a yellow lemon", "sphere", (0.036,), (0.95, 0.85, 0.15, 1), 0.1, "confuser"),
     # obstructions of the path
     _o("tall_bottle", "a tall green water bottle", "cylinder", (0.033, 0.14),
        (0.20, 0.60, 0.35, 1), 0.5, "path", "between"),

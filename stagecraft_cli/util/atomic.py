@@ -1,4 +1,4 @@
-"""Write files so that a crash never leaves half of one: temp file in the same folder, fsync, rename."""
+"""Write files so a crash never leaves half of one: temp file beside it, fsync, rename."""
 
 from __future__ import annotations
 
