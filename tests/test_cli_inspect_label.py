@@ -201,3 +201,39 @@ def test_empty_and_unknown_inputs(tmp_path, capsys):
     assert code == 2 and "unknown format" in err
     code, _, err = run(capsys, "inspect", tmp_path / "missing")
     assert code == 2 and "no such file" in err
+
+
+def test_label_inventory_from_model_is_cached(dataset, tmp_path, capsys):
+    """`label --inventory` over a real socket to an OpenAI-compatible server: episodes that
+    have an inventory keep it unless --force; a rerun finds every answer in the cache."""
+    from test_models_providers import FakeServer, compat_ok
+
+    answer = json.dumps({"objects": [{"name": "red_cup", "description": "a red cup"},
+                                     {"name": "green_bottle", "description": "tall green"}]})
+    srv = FakeServer()
+    try:
+        spec = f"openai-compat:{srv.url}/v1#qwen3-vl"
+        cache = tmp_path / "cache"
+        code, _, err = run(capsys, "label", dataset, "--inventory", spec, "--cache", cache)
+        assert code == 0, err
+        assert srv.requests == [] and "3 kept their inventory" in err  # all have sim ones
+
+        srv.script = [(200, {}, compat_ok(answer)) for _ in range(3)]
+        code, _, err = run(capsys, "label", dataset, "--inventory", spec, "--cache", cache,
+                           "--force")
+        assert code == 0, err
+        assert len(srv.requests) == 3
+        sent = srv.requests[0]["json"]
+        assert sent["model"] == "qwen3-vl"
+        eps = {e.id: e for e in open_episodes(dataset).episodes()}
+        assert eps["1"].inventory.names == {"red_cup", "green_bottle"}
+        assert eps["1"].inventory.source == f"model:{spec}"
+        desc = {o.name: o.description for o in eps["2"].inventory.objects}
+        assert desc["green_bottle"] == "tall green"
+
+        code, _, err = run(capsys, "label", dataset, "--inventory", spec, "--cache", cache,
+                           "--force")
+        assert code == 0, err
+        assert len(srv.requests) == 3 and "3 from the cache" in err
+    finally:
+        srv.close()

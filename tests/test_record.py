@@ -140,7 +140,8 @@ def test_snapshot_files_and_geometry(tmp_path, capsys):
 
 @pytest.mark.parametrize("args, msg", [
     (["--preset", "Seven"], "unknown preset"),
-    (["--objects", "red_cup,flying_saucer"], "unknown object"),
+    (["--objects", "orange_cup,flying_saucer"], "unknown object"),
+    (["--objects", "red_cup"], "listed twice"),
     (["--objects", ",".join(["tall_bottle", "cereal_box", "brown_box", "black_mug",
                              "white_plate", "purple_can", "teal_mug", "pink_cup", "orange_cup",
                              "red_block", "red_apple", "lemon", "green_block"])],

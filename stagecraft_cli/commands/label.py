@@ -34,6 +34,16 @@ def register(app: typer.Typer) -> None:
         from_data: bool = typer.Option(False, "--from-data",
                                        help="Take outcomes recorded in the data itself "
                                        "(LeRobot next.success, MCAP episode metadata)."),
+        inventory: str | None = typer.Option(None, "--inventory", metavar="MODEL",
+                                             help="Ask a vision-language model for each "
+                                             "episode's objects (first frames), e.g. "
+                                             "gemini:gemini-2.5-pro or "
+                                             "openai-compat:http://localhost:8000/v1#qwen3-vl. "
+                                             "Episodes that have an inventory are kept unless "
+                                             "--force."),
+        cache: Path | None = typer.Option(None, "--cache", metavar="DIR",
+                                          help="Where --inventory caches answers by image digest "
+                                          "(default: $XDG_CACHE_HOME/stagecraft/inventory)."),
         interactive: bool = typer.Option(False, "--interactive", "-i",
                                          help="Ask at the terminal, episode by episode "
                                          "(resumable)."),
@@ -50,9 +60,11 @@ def register(app: typer.Typer) -> None:
         from stagecraft_cli import labeling
         from stagecraft_cli.util.console import err_console
 
-        modes = sum([bool(episode), import_file is not None, from_data, interactive])
+        modes = sum([bool(episode), import_file is not None, from_data, interactive,
+                     inventory is not None])
         if modes != 1:
-            raise BadInput("choose one of --episode, --import, --from-data, --interactive")
+            raise BadInput("choose one of --episode, --import, --from-data, --inventory, "
+                           "--interactive")
         if not episode and (success is not None or objects is not None):
             raise BadInput("--success/--failure and --objects need --episode")
         eset, episodes = load_episodes(path, strict=strict, camera_topics=camera_topics)
@@ -70,7 +82,28 @@ def register(app: typer.Typer) -> None:
                               f"already labelled {counts['already']}")
             return
 
-        if episode:
+        if inventory is not None:
+            from stagecraft_cli.models import make_provider
+            from stagecraft_cli.reason.inventory import InventoryStats, infer_inventories
+
+            provider = make_provider(inventory)
+            todo = [e for e in episodes if force or e.inventory is None]
+            stats = InventoryStats()
+            vocab = {n for e in episodes if e.inventory for n in e.inventory.names}
+            with err_console.status("asking the model for objects...") as status:
+                found = infer_inventories(
+                    todo, provider, cache or default_cache_dir(), vocabulary=vocab, stats=stats,
+                    on_progress=lambda eid: status.update(f"objects of episode {eid} done"))
+            updates = [labeling.Update(eid, None, sorted(inv.names),
+                                       {o.name: o.description for o in inv.objects
+                                        if o.description})
+                       for eid, inv in found.items()]
+            source, where = f"model:{provider.spec}", None
+            err_console.print(f"{stats.queries} episode(s): {stats.cache_hits} from the cache, "
+                              f"{stats.images_sent} image(s) sent; "
+                              f"{len(episodes) - len(todo)} kept their inventory",
+                              highlight=False)
+        elif episode:
             if success is None and objects is None:
                 raise BadInput("--episode needs --success/--failure and/or --objects")
             outcome = None if success is None else (labeling.Outcome.success if success
@@ -95,3 +128,10 @@ def register(app: typer.Typer) -> None:
         err_console.print(f"{counts['labelled']} outcome(s) and {counts['inventories']} "
                           f"inventor{'y' if counts['inventories'] == 1 else 'ies'} written, "
                           f"{counts['unchanged']} unchanged ({source})", highlight=False)
+
+
+def default_cache_dir() -> Path:
+    import os
+
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "stagecraft" / "inventory"

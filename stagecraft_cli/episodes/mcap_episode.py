@@ -784,12 +784,22 @@ class McapFolderWriter:
             if idx.last_metadata(EPISODE_METADATA) is not None:
                 p.unlink()
 
+    def abort(self) -> None:
+        """Remove the episode files this writer wrote (after a failure part way)."""
+        for p in self.written:
+            if p.exists():
+                p.unlink()
+        self.written.clear()
+        self._ids.clear()
+
     def __enter__(self) -> McapFolderWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is None:
             self.close()
+        else:
+            self.abort()
 
 
 # ---- reader -----------------------------------------------------------------------------------

@@ -567,7 +567,7 @@ class McapIndex:
             return data
         _opcode, body = _read_record_at(f, ci.chunk_start_offset, Opcode.CHUNK)
         h = _chunk_header(body)
-        raw = body[h["records_at"]: h["records_at"] + h["records_len"]]
+        raw = memoryview(body)[h["records_at"]: h["records_at"] + h["records_len"]]
         data = decompress(h["compression"], raw, h["usize"])
         if len(data) != h["usize"]:
             raise McapError("chunk decompressed to the wrong size")
