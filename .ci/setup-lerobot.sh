@@ -4,7 +4,9 @@
 #
 # Why not `pip install lerobot`: lerobot 0.4.4 declares torch<2.11 and torchvision<0.26, which
 # would pull a multi-GB CUDA torch. We install a CPU torch, then lerobot and the torch add-ons
-# without their dependencies, then by hand what `lerobot.datasets.lerobot_dataset` imports.
+# without their dependencies, then what `lerobot.datasets.lerobot_dataset` needs to import and to
+# create and load datasets (the list in PLATFORM.md is enough; the rest of lerobot's
+# dependencies, such as wandb, rerun or gymnasium, are for policies and robots).
 # Two snags are worked around inside the venv (see docs/formats-lerobot.md):
 #   - torchvision from PyPI registers fake kernels that CPU torch 2.13 rejects on import
 #     ("operator torchvision::nms does not exist"): a sitecustomize.py makes
@@ -21,11 +23,15 @@ LIBS="$VENV/ffmpeg-libs"
 
 check() {
   [ -x "$PY" ] || return 1
+  local hf rc=0
+  hf="$(mktemp -d)"
   LD_LIBRARY_PATH="$LIBS${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}" HF_HUB_OFFLINE=1 \
-    HF_DATASETS_OFFLINE=1 HF_HOME="$(mktemp -d)" "$PY" -c '
-import torchvision, torchcodec.decoders  # noqa: F401  (both snags)
-from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: F401
-' >/dev/null 2>&1
+    HF_DATASETS_OFFLINE=1 HF_HOME="$hf" "$PY" -c '
+import torchvision, torchcodec.decoders  # both snags
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+' >/dev/null 2>&1 || rc=$?
+  rm -rf "$hf"
+  return $rc
 }
 
 if check; then
@@ -33,8 +39,13 @@ if check; then
   exit 0
 fi
 
-# pip warns once per package that the local index has no folder for it: noise, not a problem.
-pip_quiet() { "$@" 2> >(grep -v "is ignored: it is neither a file nor a directory" >&2); }
+# pip warns once per package that the local index has no folder for it, and its resolver lists
+# lerobot's declared bounds (torch<2.11, torchvision<0.26, ...) that we override on purpose:
+# noise, not problems.
+pip_quiet() {
+  "$@" 2> >(grep -v -e "is ignored: it is neither a file nor a directory" \
+    -e "^lerobot 0.4.4 requires" -e "dependency resolver does not currently" >&2)
+}
 
 echo "setup-lerobot: creating $VENV" >&2
 rm -rf "$VENV"

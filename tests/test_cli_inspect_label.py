@@ -237,3 +237,22 @@ def test_label_inventory_from_model_is_cached(dataset, tmp_path, capsys):
         assert len(srv.requests) == 3 and "3 from the cache" in err
     finally:
         srv.close()
+
+
+def test_inspect_truncated_mcap_offers_recovery(tmp_path, capsys):
+    from stagecraft_cli.episodes.mcap_episode import McapEpisodeWriter
+
+    path = tmp_path / "ep.mcap"
+    w = McapEpisodeWriter(path, episode_id="ep", task="t", fps=10.0, chunk_size=4096)
+    rng = np.random.default_rng(1)
+    for k in range(40):
+        w.write_frame(k / 10, images={"front": rng.integers(0, 255, (48, 64, 3), np.uint8)})
+    w.finish()
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])  # a crash mid-write
+    code, _, err = run(capsys, "inspect", path)
+    assert code == 2 and str(path) in err and "recoverable" in err and "--recover" in err
+    code, out, err = run(capsys, "inspect", path, "--recover", "--json")
+    assert code == 0, err
+    ep = json.loads(out)["episodes"][0]
+    assert 0 < ep["frames"] < 40 and "warning" in err

@@ -555,3 +555,31 @@ def test_duplicate_ids_are_made_unique(episode_file, tmp_path):
     eps = McapEpisodes(tmp_path)
     assert [e.id for e in eps.episodes()] == ["ep_000", "b/x"]
     assert any("taken" in w for w in eps.warnings)
+
+
+def test_amend_files_from_other_writers(tmp_path):
+    """mcap's own Python writer, indexed and unindexed (no summary at all)."""
+    from mcap.writer import IndexType, Writer
+
+    for name, kw in (("indexed", {}),
+                     ("bare", dict(use_chunking=False, use_statistics=False,
+                                   index_types=IndexType.NONE, repeat_channels=False,
+                                   repeat_schemas=False, use_summary_offsets=False))):
+        p = tmp_path / f"{name}.mcap"
+        with open(p, "wb") as f:
+            w = Writer(f, **kw)
+            w.start("", "test")
+            sid = w.register_schema("s", "jsonschema", b"{}")
+            cid = w.register_channel("/a", "json", sid)
+            for i in range(5):
+                w.add_message(cid, log_time=i, data=json.dumps({"i": i}).encode(),
+                              publish_time=i)
+            w.add_metadata("theirs", {"k": "v"})
+            w.finish()
+        before = _messages(p)
+        append_metadata(p, "ours", {"a": "1"}, full_check=True)
+        append_metadata(p, "ours", {"a": "2"}, full_check=True)
+        assert _messages(p) == before
+        idx = McapIndex.open(p)
+        assert idx.last_metadata("ours") == {"a": "2"} and idx.last_metadata("theirs") == {"k": "v"}
+        assert [json.loads(idx.message(cid, i).data)["i"] for i in (0, 4, -1)] == [0, 4, 4]

@@ -263,6 +263,7 @@ def test_camera_bag_calibration_and_pose(camera_bag):
     assert (cal.width, cal.height, cal.fx, cal.fy, cal.cx, cal.cy) == (W, H, 30, 31, 16, 12)
     assert cal.distortion_model == "plumb_bob" and cal.distortion == [0.01, -0.02, 0, 0, 0.003]
     assert cal.frame_id == "cam_color_optical_frame"
+    assert cal.depth_scale == 0.001  # its depth topic stores millimetres (16UC1)
     T = cal.transform()
     # base_link -> cam_link (translation) -> optical frame (z forward along cam_link's x)
     np.testing.assert_allclose(T[:3, 3], [0.1, 0.2, 0.35], atol=1e-12)

@@ -16,12 +16,18 @@ CameraTopicsOpt = typer.Option(None, "--camera-topic",
                                "default: chosen automatically.")
 
 
-def load_episodes(path: Path, *, strict: bool = False, camera_topics: list[str] | None = None):
+RecoverOpt = typer.Option(False, "--recover",
+                          help="Read MCAP files cut short by a crash: keep every complete chunk.")
+
+
+def load_episodes(path: Path, *, strict: bool = False, camera_topics: list[str] | None = None,
+                  recover: bool = False):
     """Open the episodes at ``path``; warn about skipped ones on stderr. Returns (set, episodes)."""
     from stagecraft_cli.episodes import open_episodes
     from stagecraft_cli.util.console import err_console
 
-    eset = open_episodes(path, strict=strict, camera_topics=camera_topics or None)
+    eset = open_episodes(path, strict=strict, camera_topics=camera_topics or None,
+                         recover=recover)
     episodes = eset.episodes()
     for w in getattr(eset, "warnings", []) or []:
         err_console.print(f"[yellow]warning:[/] {w}", highlight=False, soft_wrap=True)

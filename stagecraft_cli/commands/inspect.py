@@ -11,6 +11,7 @@ import typer
 from stagecraft_cli.commands.common import (
     CameraTopicsOpt,
     ForceOpt,
+    RecoverOpt,
     StrictOpt,
     load_episodes,
     refuse_existing,
@@ -32,12 +33,14 @@ def register(app: typer.Typer) -> None:
                                                 help="Only these cameras (repeatable)."),
         strict: bool = StrictOpt,
         camera_topics: list[str] | None = CameraTopicsOpt,
+        recover: bool = RecoverOpt,
         force: bool = ForceOpt,
     ) -> None:
         """List episodes: frames, cameras, outcome label, objects, source."""
         from stagecraft_cli.inspect_report import contact_sheet, episode_table, export_frames
 
-        eset, episodes = load_episodes(path, strict=strict, camera_topics=camera_topics)
+        eset, episodes = load_episodes(path, strict=strict, camera_topics=camera_topics,
+                                       recover=recover)
         if frames is not None or sheet is not None:
             # Check every output before writing any, so a refusal leaves nothing behind.
             targets = []

@@ -64,8 +64,12 @@ def detect_format(path: str | Path) -> str:
 
 
 def open_episodes(path: str | Path, *, strict: bool = False,
-                  camera_topics: list[str] | None = None) -> EpisodeSet:
-    """Open whatever episodes live at ``path``."""
+                  camera_topics: list[str] | None = None, recover: bool = False) -> EpisodeSet:
+    """Open whatever episodes live at ``path``.
+
+    ``recover``: read MCAP files that were cut short or left unfinished by a crash, keeping
+    every complete chunk (with a warning saying how much); by default they are bad episodes.
+    """
     fmt = detect_format(path)
     if fmt == "lerobot-v3":
         from stagecraft_cli.episodes.lerobot_v3 import LeRobotV3Dataset
@@ -74,4 +78,4 @@ def open_episodes(path: str | Path, *, strict: bool = False,
         from stagecraft_cli.episodes.lerobot_v21 import LeRobotV21Dataset
         return LeRobotV21Dataset(Path(path), strict=strict)
     from stagecraft_cli.episodes.mcap_folder import McapEpisodes
-    return McapEpisodes(Path(path), strict=strict, camera_topics=camera_topics)
+    return McapEpisodes(Path(path), strict=strict, camera_topics=camera_topics, recover=recover)

@@ -380,13 +380,14 @@ def raw_pixels(encoding: str, width: int, height: int, step: int, data: bytes,
     dt = np.dtype(dtype).newbyteorder(">" if big_endian else "<")
     row = width * nch * dt.itemsize
     step = step or row
-    if len(data) < step * (height - 1) + row:
-        raise ValueError(f"raw image data is {len(data)} bytes, {height}x{step} expected")
-    rows = np.frombuffer(data, np.uint8, count=step * height if len(data) >= step * height
-                         else len(data))
-    if len(rows) < step * height:
-        rows = np.concatenate([rows, np.zeros(step * height - len(rows), np.uint8)])
-    px = rows.reshape(height, step)[:, :row].copy().view(dt).reshape(height, width, nch)
+    if step < row or len(data) < step * (height - 1) + row:
+        raise ValueError(f"raw image data is {len(data)} bytes, too short for {width}x{height} "
+                         f"{encoding} with step {step}")
+    buf = np.frombuffer(data, np.uint8)
+    if len(buf) < step * height:  # the last row need not be padded to the full step
+        buf = np.concatenate([buf, np.zeros(step * height - len(buf), np.uint8)])
+    rows = buf[: step * height].reshape(height, step)[:, :row]
+    px = np.ascontiguousarray(rows).view(dt).reshape(height, width, nch)
     px = px.astype(dt.newbyteorder("="), copy=False)
     return px[..., 0] if nch == 1 else px
 

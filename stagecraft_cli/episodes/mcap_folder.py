@@ -17,6 +17,8 @@ raises. Warnings (undecodable channels, bags without cameras, recoveries) collec
 
 from __future__ import annotations
 
+import json
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +33,12 @@ from stagecraft_cli.episodes.mcap_episode import (
     is_own_layout,
     read_episode_index,
 )
-from stagecraft_cli.episodes.mcap_index import McapFileError, McapIndex, McapTruncated
+from stagecraft_cli.episodes.mcap_index import (
+    McapFileError,
+    McapIndex,
+    McapTruncated,
+    human_bytes,
+)
 from stagecraft_cli.episodes.model import Episode, LabelRecord
 from stagecraft_cli.episodes.rosbag import RosBag, bag_id
 from stagecraft_cli.errors import BadInput, EpisodeError
@@ -270,8 +277,6 @@ class McapEpisodes:
 
 def _light_access(index: McapIndex) -> tuple[McapEpisodeAccess, list[str]]:
     """Camera image channels of an own-layout file, without reading calibration or labels."""
-    import re
-
     md = index.last_metadata(EPISODE_METADATA) or {}
     images = {}
     for topic, ch in index.channels_by_topic().items():
@@ -279,8 +284,6 @@ def _light_access(index: McapIndex) -> tuple[McapEpisodeAccess, list[str]]:
         s = index.schema_for(ch)
         if m and s is not None and s.name in ("foxglove.CompressedImage", "foxglove.RawImage"):
             images[m.group(1)] = ch.id
-    import json
-
     try:
         listed = json.loads(md.get("cameras", "[]"))
     except ValueError:
@@ -294,14 +297,15 @@ def _light_access(index: McapIndex) -> tuple[McapEpisodeAccess, list[str]]:
 
 def _truncated_message(e: McapTruncated) -> str:
     r = e.recovery
+    if r.chunks == 0 or r.messages == 0:
+        return (f"MCAP file is not finished ({r.reason}) and holds no complete chunk of "
+                "messages: nothing is recoverable")
     frames = {t.split("/")[2]: n for t, n in r.message_counts.items()
               if t.startswith("/camera/") and t.endswith("/image")}
     what = f"{min(frames.values())} frames" if frames else f"{r.messages} messages"
     span = f" ({(r.end_ns - r.start_ns) / 1e9:.1f} s)" if r.start_ns is not None and \
         r.end_ns is not None else ""
-    from stagecraft_cli.episodes.mcap_index import _human_bytes
-
-    lost = f"; the last {_human_bytes(r.lost_bytes)} are unreadable" if r.lost_bytes else ""
+    lost = f"; the last {human_bytes(r.lost_bytes)} are unreadable" if r.lost_bytes else ""
     return (f"MCAP file is not finished ({r.reason}): {what}{span} in {r.chunks} complete "
             f"chunks are recoverable{lost}; read it with --recover")
 
@@ -357,7 +361,8 @@ class McapLabelStore:
                 by_sidecar.setdefault(src.sidecar, {})[eid] = rec
         for sidecar, recs in by_sidecar.items():
             JsonLabelStore(sidecar).write(recs)
-            for src, _eid, _rec in targets:
-                if src.kind != "own":
-                    src.episode = None
-                    self.episodes._episodes = None
+        for src, _eid, _rec in targets:
+            if src.kind != "own":
+                src.episode = None  # rebuilt with its new label when next asked
+                src.bag = None
+        self.episodes._episodes = None

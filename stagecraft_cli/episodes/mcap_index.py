@@ -97,14 +97,14 @@ class Recovery:
         if self.data_complete:
             lost = "; only the index at its end is damaged"
         elif self.lost_bytes:
-            lost = f"; the last {_human_bytes(self.lost_bytes)} are unreadable"
+            lost = f"; the last {human_bytes(self.lost_bytes)} are unreadable"
         else:
             lost = ""
         return (f"{self.reason or 'not finished'}: {self.messages} messages in "
                 f"{self.chunks} complete chunks are recoverable{span}{lost}")
 
 
-def _human_bytes(n: int) -> str:
+def human_bytes(n: int) -> str:
     for unit in ("B", "KB", "MB", "GB"):
         if n < 1000 or unit == "GB":
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"

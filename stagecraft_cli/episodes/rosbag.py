@@ -211,6 +211,7 @@ class _Camera:
     colour: tuple[str, str]  # (topic, kind)
     depth: tuple[str, str] | None = None
     info: str | None = None
+    depth_scale: float = 1.0  # metres per stored depth unit (16UC1/mono16/compressedDepth: mm)
 
 
 @dataclass
@@ -303,6 +304,7 @@ class RosBag:
         colour: dict[str, list[str]] = {}
         depth: dict[str, list[str]] = {}
         names = dict((tp, n) for n, tp in explicit if n)
+        scales: dict[str, float] = {}
         for tp in chosen:
             kind = image_topics[tp]
             if not self._decodable(tp):
@@ -314,6 +316,9 @@ class RosBag:
                 self.warnings.append(f"image topic {tp} skipped: its first message does not "
                                      f"decode ({e})")
                 continue
+            if is_depth and first is not None:
+                enc = getattr(first, "encoding", "") or ""
+                scales[tp] = 1.0 if enc == "32FC1" else DEPTH_MM
             if is_depth is None:
                 is_depth = "depth" in tp.lower()
                 if is_depth is False and kind == "image" and first is not None:
@@ -338,6 +343,7 @@ class RosBag:
                     self.warnings.append(f"camera {name!r}: depth from {d[0]}, not "
                                          f"{', '.join(d[1:])}")
                 cam.depth = (d[0], image_topics[d[0]])
+                cam.depth_scale = scales.get(d[0], DEPTH_MM)
             ns = _namespace(cam.colour[0])
             for cand in (ns + "/camera_info", ns.rsplit("/", 1)[0] + "/camera_info"):
                 if cand in infos:
@@ -378,7 +384,7 @@ class RosBag:
                                      (tr.header.frame_id.lstrip("/"), T))
         return links
 
-    def _calibration(self, cam: _Camera, links, depth: bool) -> CameraCalibration | None:
+    def _calibration(self, cam: _Camera, links) -> CameraCalibration | None:
         if cam.info is None or not self._decodable(cam.info):
             return None
         try:
@@ -404,7 +410,8 @@ class RosBag:
             model, d = "none", []
         return CameraCalibration(width=int(info.width), height=int(info.height), fx=k[0],
                                  fy=k[4], cx=k[2], cy=k[5], distortion_model=model,
-                                 distortion=d, base_T_camera=T, frame_id=frame)
+                                 distortion=d, base_T_camera=T, frame_id=frame,
+                                 depth_scale=cam.depth_scale if cam.depth else 1.0)
 
     # ---- the episode --------------------------------------------------------------------------
 
@@ -426,7 +433,7 @@ class RosBag:
         links = self._transforms()
         calibration = {}
         for cam in cams:
-            c = self._calibration(cam, links, cam.depth is not None)
+            c = self._calibration(cam, links)
             if c is not None:
                 calibration[cam.name] = c
         access = RosBagAccess(self, cams)
@@ -448,7 +455,9 @@ class RosBag:
             cameras=[c.name for c in cams], depth_cameras=[c.name for c in cams if c.depth],
             calibration=calibration, label=label.label if label else None,
             inventory=label.inventory if label else None, recorded_outcome=None,
-            source=SourceRef(format="ros2-mcap", path=str(self.path),
+            source=SourceRef(format="ros2-mcap" if any(
+                ix.header is not None and ix.header.profile == "ros2" for ix in self.indexes)
+                else "mcap", path=str(self.path),
                              files=[str(ix.path) for ix in self.indexes]),
             metadata={"profile": "ros2",
                       "topics": [vars(i) for i in self.topics()],

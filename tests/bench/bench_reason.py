@@ -13,6 +13,7 @@ sensor noise), so JPEG sizes are in the range of real camera frames, not of flat
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import random
@@ -58,21 +59,29 @@ class Frames:
         self.seed = seed
 
     def frame(self, camera: str, index: int) -> np.ndarray:
-        rng = np.random.default_rng(self.seed * 2 + (camera == "wrist"))
-        h, w = 480, 640
-        y, x = np.mgrid[0:h, 0:w]
-        img = np.empty((h, w, 3), np.float32)
-        img[..., 0] = 120 + 60 * np.sin(x / 90.0)
-        img[..., 1] = 110 + 50 * np.cos(y / 70.0)
-        img[..., 2] = 100 + 0.1 * x
-        for _ in range(5):
-            cx, cy, r = rng.integers(60, 580), rng.integers(60, 420), rng.integers(15, 60)
-            img[(x - cx) ** 2 + (y - cy) ** 2 < r * r] = rng.integers(0, 255, 3)
-        img += rng.normal(0, 4, img.shape)
-        return np.clip(img, 0, 255).astype(np.uint8)
+        img = _base_frame(self.seed % 40, camera).copy()
+        img[:8, :8] = self.seed % 256  # every episode's image (and digest) is its own
+        img[8:16, :8] = self.seed // 256
+        return img
 
     def depth(self, camera, index):
         return None
+
+
+@functools.lru_cache(maxsize=128)
+def _base_frame(seed: int, camera: str) -> np.ndarray:
+    rng = np.random.default_rng(seed * 2 + (camera == "wrist"))
+    h, w = 480, 640
+    y, x = np.mgrid[0:h, 0:w]
+    img = np.empty((h, w, 3), np.float32)
+    img[..., 0] = 120 + 60 * np.sin(x / 90.0)
+    img[..., 1] = 110 + 50 * np.cos(y / 70.0)
+    img[..., 2] = 100 + 0.1 * x
+    for _ in range(5):
+        cx, cy, r = rng.integers(60, 580), rng.integers(60, 420), rng.integers(15, 60)
+        img[(x - cx) ** 2 + (y - cy) ** 2 < r * r] = rng.integers(0, 255, 3)
+    img += rng.normal(0, 4, img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8)
 
 
 def episodes(n: int) -> list[Episode]:
@@ -81,7 +90,7 @@ def episodes(n: int) -> list[Episode]:
                     label=Label(outcome=Outcome.success if i % 3 else Outcome.failure,
                                 source="sim"),
                     inventory=Inventory.from_names(["red_cup"], source="sim"),
-                    access=Frames(i % 50)) for i in range(n)]
+                    access=Frames(i)) for i in range(n)]
 
 
 def _compat_transport(counter: dict) -> httpx.MockTransport:
@@ -100,7 +109,7 @@ def bench_vlm_bytes(n: int) -> dict:
     eps = episodes(n)
     os.environ.setdefault("GEMINI_API_KEY", "bench-no-network")  # build() only, never sent
     provider = GeminiProvider("gemini-2.5-pro", base_url="http://unused")
-    scene = Frames(999).frame("front", 0)
+    scene = Frames(4999).frame("front", 0)
     t0 = time.perf_counter()
     req, _, _ = build_vlm_request(balanced_order(eps), scene, "pick the red cup", "vlm", provider,
                                   None, set())
@@ -130,7 +139,7 @@ def bench_inventory_bytes(n: int) -> dict:
         infer_inventories(eps, provider, cache, stats=stats)  # warm: all cached
         warm_buffer = dict(counter)
         warm_s = time.perf_counter() - t0
-        ask_objects(Frames(999).frame("front", 0), provider, cache)  # the new scene
+        ask_objects(Frames(4999).frame("front", 0), provider, cache)  # the new scene
     return {"buffer": n, "cold_requests": cold.get("requests", 0),
             "cold_bytes": cold.get("bytes", 0), "cold_s": cold_s,
             "warm_buffer_requests": warm_buffer.get("requests", 0), "warm_cache_hits":
