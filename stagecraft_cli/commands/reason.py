@@ -102,7 +102,10 @@ def register(app: typer.Typer) -> None:
             task_relevant=None if task_objects is None else
             [n.strip() for n in task_objects.split(",") if n.strip()],
             cache_dir=cache_dir, max_buffer=max_buffer, max_side=max_side)
-        with err_console.status("reasoning", spinner="dots"):
+        if err_console.is_terminal:
+            with err_console.status("reasoning", spinner="dots"):
+                plan = reason(eps, scene_in, opts, model=provider, inputs=inputs)
+        else:
             plan = reason(eps, scene_in, opts, model=provider, inputs=inputs)
         doc = plan.to_json()
         if output == "-":

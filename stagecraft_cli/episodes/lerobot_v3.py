@@ -184,8 +184,38 @@ class VideoFile:
 
     def frame_at(self, t: float, *, tolerance_s: float = TOLERANCE_S) -> np.ndarray:
         """RGB frame presented at ``t`` seconds (within ``tolerance_s``)."""
-        frame = self._decode_at(t, tolerance_s)
+        frame = self._keyframe_at(t, tolerance_s)
+        if frame is None:
+            frame = self._decode_at(t, tolerance_s)
         return frame.to_ndarray(format="rgb24")
+
+    def _keyframe_at(self, t: float, tolerance_s: float):
+        """Fast path for a frame that is itself a keyframe (every episode's first frame): seek,
+        decode that one packet and drain the decoder, instead of decoding on until the decoder's
+        reordering delay lets the frame out. The same pixels; None if the frame is no keyframe."""
+        import av
+
+        if self._container is None:
+            self.open()
+        tb = self._tb
+        codec = self._stream.codec_context
+        try:
+            self._container.seek(int(math.floor(t / tb + 0.5)), stream=self._stream,
+                                 backward=True, any_frame=False)
+            for packet in self._container.demux(self._stream):
+                if packet.pts is None or not packet.is_keyframe or \
+                        abs(packet.pts * tb - t) > tolerance_s:
+                    return None
+                frames = codec.decode(packet) or codec.decode(None)
+                codec.flush_buffers()
+                for frame in frames:
+                    if frame.pts is not None and abs(frame.pts * tb - t) <= tolerance_s:
+                        return frame
+                return None
+        except av.FFmpegError as e:
+            raise BadInput(f"frame at t={t:.4f}s is not decodable ({_av_message(e)})",
+                           path=self.path) from None
+        return None
 
     def first_frame(self) -> np.ndarray:
         """The first frame in presentation order (for one-episode files)."""

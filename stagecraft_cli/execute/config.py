@@ -39,7 +39,8 @@ class IKSection(_M):
     restarts: int = Field(6, ge=0)
     posture_gain: float = Field(0.1, ge=0, le=1)
     joint_margin: float = Field(0.01, ge=0)
-    path_step: float = Field(0.02, gt=0)
+    path_step: float = Field(0.05, gt=0)
+    path_angle_step: float = Field(0.25, gt=0)
 
 
 class MotionSection(_M):

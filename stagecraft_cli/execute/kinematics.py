@@ -133,10 +133,11 @@ class Kinematics:
         self.posture = (0.5 * (self.lower + self.upper) if posture is None
                         else np.asarray(posture, float).reshape(self.dof))
         self.posture_gain = posture_gain
+        self._eye6 = np.eye(6)
         self._rng = np.random.default_rng(seed)
         # base_T_root: poses are given in the base frame, Pinocchio works in the root's
-        pin.framesForwardKinematics(self.model, self.data, self._q_full)
-        root_T_base = self.data.oMf[self._base]
+        pin.forwardKinematics(self.model, self.data, self._q_full)
+        root_T_base = pin.updateFramePlacement(self.model, self.data, self._base)
         if self.model.frames[self._base].parentJoint != 0:
             raise BadInput(f"base frame {self.base_frame!r} moves with a joint; it must be "
                            "fixed to the root", path=self.urdf)
@@ -157,8 +158,8 @@ class Kinematics:
     def fk(self, q) -> tuple[np.ndarray, np.ndarray]:
         """``base_T_tcp`` at joints ``q``: (position (3,), rotation (3, 3)) in the base frame."""
         pin = self._pin
-        pin.framesForwardKinematics(self.model, self.data, self._full(q))
-        M = self._base_T_root * self.data.oMf[self.frame]
+        pin.forwardKinematics(self.model, self.data, self._full(q))
+        M = self._base_T_root * pin.updateFramePlacement(self.model, self.data, self.frame)
         return M.translation.copy(), M.rotation.copy()
 
     def within_limits(self, q, margin: float = 0.0) -> bool:
@@ -173,35 +174,38 @@ class Kinematics:
         pin = self._pin
         m, d, f = self.model, self.data, self.frame
         q = self._q_full.copy()
-        q[self._qidx] = np.clip(q0, self.lower, self.upper)
+        idx, vidx = self._qidx, self._vidx
+        q[idx] = np.clip(q0, self.lower, self.upper)
+        Rt, pt = target.rotation, target.translation
+        eye = self._eye6
+        e = np.empty(6)
         pe = re = math.inf
-        it = 0
-        eye = np.eye(6)
-        for it in range(1, self.max_iter + 1):  # noqa: B007
-            pin.framesForwardKinematics(m, d, q)
-            cur = d.oMf[f]
-            e = np.empty(6)
-            e[:3] = target.translation - cur.translation
-            e[3:] = pin.log3(target.rotation @ cur.rotation.T)
-            pe, re = float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:]))
-            if pe < self.tol and re < self.rot_tol:
-                return q[self._qidx].copy(), pe, re, it - 1
-            J = pin.computeFrameJacobian(m, d, q, f, pin.LOCAL_WORLD_ALIGNED)[:, self._vidx]
-            lam = self.damping + 0.05 * (pe + 0.1 * re) ** 2
-            A = np.linalg.solve(J @ J.T + lam * eye, np.column_stack([e, J]))
-            dq = J.T @ A[:, 0]
-            if it == 1 and self.posture_gain > 0 and self.dof > 6:
-                z = self.posture_gain * (self.posture - q[self._qidx])
-                dq += z - J.T @ (A[:, 1:] @ z)
-            n = float(np.max(np.abs(dq)))
+        for it in range(self.max_iter + 1):
+            pin.forwardKinematics(m, d, q)
+            cur = pin.updateFramePlacement(m, d, f)
+            e[:3] = pt - cur.translation
+            e[3:] = pin.log3(Rt @ cur.rotation.T)
+            pe = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+            re = math.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5])
+            if (pe < self.tol and re < self.rot_tol) or it == self.max_iter:
+                break
+            J = pin.computeFrameJacobian(m, d, q, f, pin.LOCAL_WORLD_ALIGNED)[:, vidx]
+            A = J @ J.T
+            A += (self.damping + 0.05 * (pe + 0.1 * re) ** 2) * eye
+            if it == 0 and self.posture_gain > 0 and self.dof > 6:
+                z = self.posture_gain * (self.posture - q[idx])
+                y = np.linalg.solve(A, e - J @ z)
+                dq = J.T @ y + z
+            else:
+                dq = J.T @ np.linalg.solve(A, e)
+            n = float(np.abs(dq).max())
             if n > self.max_step:
                 dq *= self.max_step / n
-            q[self._qidx] = np.clip(q[self._qidx] + dq, self.lower, self.upper)
-        pin.framesForwardKinematics(m, d, q)
-        cur = d.oMf[f]
-        pe = float(np.linalg.norm(target.translation - cur.translation))
-        re = float(np.linalg.norm(pin.log3(target.rotation @ cur.rotation.T)))
-        return q[self._qidx].copy(), pe, re, it
+            qa = q[idx] + dq
+            np.minimum(qa, self.upper, out=qa)
+            np.maximum(qa, self.lower, out=qa)
+            q[idx] = qa
+        return q[idx].copy(), pe, re, it
 
     def solve_pose(self, position, rotation, q0=None, *, restarts: int | None = None
                    ) -> IKResult:

@@ -80,6 +80,7 @@ class RemovalPlan:
     drop: tuple[float, float, float]  # TCP position where it opens over the bin
     tcp_yaw: float  # TCP x axis yaw during the pick
     segments: list[Segment] = field(default_factory=list)
+    info: dict = field(default_factory=dict)  # description, pixel... for people and logs
 
     @property
     def q_end(self) -> np.ndarray:
@@ -173,7 +174,7 @@ class Planner:
                 return R0 @ pin.exp3(w * s)
 
             ang = rotation_angle(R0, R1)
-        n = max(int(math.ceil(max(dist / cfg.ik.path_step, ang / 0.1))), 1)
+        n = max(int(math.ceil(max(dist / cfg.ik.path_step, ang / cfg.ik.path_angle_step))), 1)
         samples = [q0]
         tcps = [p0]
         q = q0
