@@ -23,7 +23,8 @@ app = typer.Typer(
 )
 
 # The order here is the order in --help.
-COMMANDS = ["record", "label", "reason", "audit", "ground", "stages", "inspect"]
+COMMANDS = ["record", "label", "reason", "audit", "ground", "execute", "eval", "demo", "stages",
+            "inspect"]
 
 
 def _version(value: bool) -> None:

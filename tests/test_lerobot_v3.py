@@ -108,6 +108,40 @@ def test_later_frames_and_codecs(tmp_path, codec):
         ds.episodes()[0].frame("front", 9)
 
 
+def test_slow_path_and_seek_retry(dataset, monkeypatch):
+    """Without the keyframe fast path, and with a demuxer that lands past the frame at first."""
+    from stagecraft_cli.episodes import lerobot_v3
+
+    class LateSeeks:  # lands 2.5 frames late on every other seek
+        def __init__(self, container, late):
+            self._c, self._late, self.seeks = container, late, 0
+
+        def seek(self, offset, **kw):
+            self.seeks += 1
+            return self._c.seek(offset + (self._late if self.seeks % 2 else 0), **kw)
+
+        def __getattr__(self, name):
+            return getattr(self._c, name)
+
+    real_open = lerobot_v3.VideoFile.open
+
+    def open_late(self):
+        if self._container is None:
+            real_open(self)
+            self._container = LateSeeks(self._container, int(0.25 / self._tb))
+
+    monkeypatch.setattr(lerobot_v3.VideoFile, "_keyframe_at", lambda self, t, tol: None)
+    monkeypatch.setattr(lerobot_v3.VideoFile, "open", open_late)
+    frames = decode_all(dataset / FRONT)
+    ds = open_episodes(dataset)
+    k = 0
+    for e in ds.episodes():
+        for i in range(e.length):
+            assert np.array_equal(e.frame("front", i), frames[k][1])
+            k += 1
+    assert k == len(frames)
+
+
 def test_every_episode_starts_on_a_keyframe(dataset):
     starts, t = set(), 0
     for i in range(N_EPISODES):
@@ -198,6 +232,30 @@ def test_no_next_success_without_outcomes(tmp_path):
     assert "next.success" not in info["features"]
     assert "next.success" not in pq.read_schema(root / "data/chunk-000/file-000.parquet").names
     assert [e.recorded_outcome for e in open_episodes(root).episodes()] == [None, None]
+
+
+def test_several_data_files(copy):
+    """Episodes 2 and 3 moved to data/chunk-000/file-001.parquet, as lerobot does past 100 MB."""
+    data_path = copy / "data/chunk-000/file-000.parquet"
+    data = pq.read_table(data_path)
+    eps = pq.read_table(copy / EPISODES_PARQUET).to_pydict()
+    split = eps["dataset_from_index"][2]
+    pq.write_table(data.slice(0, split), data_path)
+    pq.write_table(data.slice(split), copy / "data/chunk-000/file-001.parquet")
+    eps["data/file_index"] = [0, 0, 1, 1]
+    t = pq.read_table(copy / EPISODES_PARQUET)
+    pq.write_table(pa.table(eps, schema=t.schema), copy / EPISODES_PARQUET)
+    ds = open_episodes(copy)
+    got = ds.episodes()
+    assert [Path(e.source.files[0]).name for e in got] == ["file-000.parquet"] * 2 + [
+        "file-001.parquet"] * 2
+    frames = decode_all(copy / FRONT)
+    k = 0
+    for e in got:
+        for i in range(e.length):
+            assert np.array_equal(e.frame("front", i), frames[k][1])
+            k += 1
+    assert [e.recorded_outcome for e in got] == [recording(i).outcome for i in range(4)]
 
 
 def test_tasks_plain_task_column(copy):

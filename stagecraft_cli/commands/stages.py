@@ -6,9 +6,7 @@ import typer
 
 from stagecraft_cli.errors import NotImplementedStage
 
-PENDING: dict[str, str] = {
-    "execute": "remove the targets with robot primitives (result.json)",
-}
+PENDING: dict[str, str] = {}
 
 
 def _pending(name: str, what: str):

@@ -27,19 +27,15 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from stagecraft_cli.episodes.labels import JsonLabelStore
-from stagecraft_cli.episodes.model import (
-    CameraCalibration,
-    Episode,
-    LabelRecord,
-    Outcome,
-    SourceRef,
-)
 from stagecraft_cli.errors import BadInput, EpisodeError
+
+if TYPE_CHECKING:  # imported where used: first_frames() needs no pydantic model
+    from stagecraft_cli.episodes.labels import JsonLabelStore
+    from stagecraft_cli.episodes.model import CameraCalibration, Episode, LabelRecord, Outcome
 
 TOLERANCE_S = 1e-4
 MAX_OPEN_VIDEOS = 64
@@ -98,8 +94,14 @@ def camera_names(keys: list[str]) -> dict[str, str]:
     return dict(zip(shorts, keys, strict=True))
 
 
-def read_parquet(path: Path, columns: list[str] | None = None, *, episode: str | None = None):
-    """A pyarrow table, or a one-line error naming the file."""
+def read_parquet(path: Path, columns: list[str] | None = None, *, episode: str | None = None,
+                 skip_prefix: str | None = None):
+    """A pyarrow table, or a one-line error naming the file.
+
+    A missing column of ``columns`` is an error too; columns whose names start with
+    ``skip_prefix`` are not read. Uses ``ParquetFile`` rather than ``read_table``, which would
+    import pyarrow's dataset and compute modules (about 0.1 s).
+    """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -108,7 +110,18 @@ def read_parquet(path: Path, columns: list[str] | None = None, *, episode: str |
             raise BadInput("missing parquet file", path=path)
         raise EpisodeError("missing parquet file", path=path, episode=episode)
     try:
-        return pq.read_table(path, columns=columns)
+        f = pq.ParquetFile(path)
+        names = f.schema_arrow.names
+        if columns is not None:
+            missing = [c for c in columns if c not in names]
+            if missing:
+                msg = f"parquet file has no column {missing[0]!r}"
+                if episode is None:
+                    raise BadInput(msg, path=path)
+                raise EpisodeError(msg, path=path, episode=episode)
+        elif skip_prefix is not None:
+            columns = [c for c in names if not c.startswith(skip_prefix)]
+        return f.read(columns=columns)
     except (pa.ArrowException, OSError, KeyError, ValueError) as e:
         msg = f"unreadable parquet file ({str(e).splitlines()[0]})"
         if episode is None:
@@ -238,7 +251,8 @@ class VideoFile:
                 seek_to = max(target - back, 0)
                 self._container.seek(seek_to, stream=self._stream, backward=True,
                                      any_frame=False)
-                frame = self._scan(t, tolerance_s, may_retry=seek_to > 0)
+                # Retry from earlier while there is an earlier place to seek to.
+                frame = self._scan(t, tolerance_s, may_retry=back == 0 or seek_to > 0)
                 if frame is not None:
                     return frame
                 # The demuxer landed past the frame (its index keys on decode time): go back.
@@ -301,10 +315,10 @@ class Sidecar:
         self.root = root
         self.dir = root / SIDECAR_DIR
         self._episodes: dict[str, dict[str, Any]] = doc.get("episodes", {})
-        self._calibrations = [
-            {cam: CameraCalibration.model_validate(c) for cam, c in cal.items()}
-            for cal in doc.get("calibrations", [])
-        ]
+        self._raw_calibrations: list[dict[str, Any]] = doc.get("calibrations", [])
+        if not isinstance(self._episodes, dict) or not isinstance(self._raw_calibrations, list):
+            raise ValueError("'episodes' must be an object and 'calibrations' a list")
+        self._calibrations: list[dict[str, CameraCalibration]] | None = None
 
     @classmethod
     def load(cls, root: Path) -> Sidecar | None:
@@ -325,6 +339,19 @@ class Sidecar:
         return self._episodes.get(episode_id, {})
 
     def calibration(self, episode_id: str) -> dict[str, CameraCalibration]:
+        if self._calibrations is None:
+            from pydantic import ValidationError
+
+            from stagecraft_cli.episodes.model import CameraCalibration
+
+            try:
+                self._calibrations = [
+                    {cam: CameraCalibration.model_validate(c) for cam, c in cal.items()}
+                    for cal in self._raw_calibrations]
+            except (ValidationError, AttributeError) as e:
+                raise BadInput("stagecraft sidecar has an invalid calibration "
+                               f"({str(e).splitlines()[0]})", path=self.root / SIDECAR_FILE
+                               ) from None
         i = self.entry(episode_id).get("calibration")
         if i is None or not 0 <= int(i) < len(self._calibrations):
             return {}
@@ -350,6 +377,8 @@ class Sidecar:
         entry = self.entry(episode_id)
         if "recorded_outcome" not in entry:
             return False, None
+        from stagecraft_cli.episodes.model import Outcome
+
         v = entry["recorded_outcome"]
         return True, (Outcome(v) if v in ("success", "failure") else None)
 
@@ -396,11 +425,11 @@ class LeRobotBase:
         self.info = load_info(self.path)
         features = self.info["features"]
         self.fps = float(self.info["fps"])
-        self.video_keys = camera_names([k for k, f in features.items()
-                                        if isinstance(f, dict) and f.get("dtype") == "video"])
-        self.image_keys = camera_names([k for k, f in features.items()
-                                        if isinstance(f, dict) and f.get("dtype") == "image"])
-        self.camera_keys = {**self.video_keys, **self.image_keys}
+        dtypes = {k: f.get("dtype") for k, f in features.items() if isinstance(f, dict)}
+        # camera short name -> feature key, named over all cameras so that names are unique
+        self.camera_keys = camera_names([k for k, d in dtypes.items() if d in ("video", "image")])
+        self.video_keys = {c: k for c, k in self.camera_keys.items() if dtypes[k] == "video"}
+        self.image_keys = {c: k for c, k in self.camera_keys.items() if dtypes[k] == "image"}
         self._entries: list[EpisodeEntry] | None = None
         self._episodes: list[Episode] | None = None
         self._videos: dict[Path, VideoFile] = {}
@@ -459,6 +488,8 @@ class LeRobotBase:
 
     def _episode(self, e: EpisodeEntry, record: LabelRecord | None,
                  frame_success: bool | None) -> Episode:
+        from stagecraft_cli.episodes.model import Episode, Outcome, SourceRef
+
         sidecar = self._sidecar
         known, outcome = sidecar.recorded_outcome(e.id) if sidecar else (False, None)
         if not known:
@@ -530,6 +561,8 @@ class LeRobotBase:
                 yield e.id, c, rgb
 
     def label_store(self) -> JsonLabelStore:
+        from stagecraft_cli.episodes.labels import JsonLabelStore
+
         return JsonLabelStore(self.path / LABELS_FILE)
 
     def close(self) -> None:
@@ -686,22 +719,15 @@ class LeRobotV3Dataset(LeRobotBase):
         ep_files = sorted((root / "meta" / "episodes").glob("*/*.parquet"))
         if not ep_files:
             raise BadInput("no episodes: meta/episodes/ has no parquet files", path=root)
-        import pyarrow as pa
-        import pyarrow.parquet as pq
 
         tables = []
         for f in ep_files:
-            try:
-                names = pq.read_schema(f).names
-            except (pa.ArrowException, OSError) as e:
-                raise BadInput(f"unreadable parquet file ({str(e).splitlines()[0]})",
-                               path=f) from None
+            cols = read_parquet(f, skip_prefix="stats/").to_pydict()
             need = ["episode_index", "length", "dataset_from_index", "dataset_to_index"]
-            missing = [c for c in need if c not in names]
+            missing = [c for c in need if c not in cols]
             if missing:
                 raise BadInput(f"episodes parquet has no column {missing[0]!r}", path=f)
-            cols = [c for c in names if not c.startswith("stats/")]
-            tables.append((f, read_parquet(f, cols).to_pydict()))
+            tables.append((f, cols))
         data_tpl, video_tpl = self.info["data_path"], self.info.get("video_path")
         paths: dict[str, Path] = {}  # formatted template -> Path (one object per file)
 

@@ -421,7 +421,7 @@ class LeRobotV3Writer:
             if len(shapes) != 1 or len(next(iter(shapes))) != 3 or next(iter(shapes))[2] != 3:
                 raise BadInput(f"{where}: camera {cam!r} frames must all be (H, W, 3) RGB "
                                f"(got {sorted(shapes)})")
-            if any(np.asarray(f).dtype != np.uint8 for f in frames[:1]):
+            if any(np.asarray(f).dtype != np.uint8 for f in frames):
                 raise BadInput(f"{where}: camera {cam!r} frames must be uint8")
             size[cam] = next(iter(shapes))[:2]
         for cam, frames in rec.depth.items():

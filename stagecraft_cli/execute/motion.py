@@ -27,6 +27,10 @@ class Unreachable(Exception):
     """A pose or a path the arm cannot follow."""
 
 
+class Blocked(Exception):
+    """The arm did not get where it was sent (it struck something)."""
+
+
 def min_jerk(u: np.ndarray) -> np.ndarray:
     """Minimum-jerk profile s(u) on [0, 1]: 10u^3 - 15u^4 + 6u^5 (peak slope 1.875)."""
     u = np.clip(u, 0.0, 1.0)
@@ -261,22 +265,44 @@ class Planner:
         neutral orientation there."""
         return _wrap(self._home_yaw + math.atan2(y, x) - self._home_azimuth)
 
-    def choose_yaw(self, closing_yaw: float | None, natural: float) -> float:
+    def choose_yaw(self, closing_yaw: float | None, natural: float,
+                   at: tuple[float, float] | None = None,
+                   neighbours: list[tuple[float, float]] = ()) -> float:
         """TCP yaw for a closing direction: the fingers close along TCP y = yaw + pi/2; of the
-        two equivalent yaws take the one nearer the wrist's neutral yaw."""
+        two equivalent yaws take the one nearer the wrist's neutral yaw. A round object (no
+        closing direction) gets the yaw, within a quarter turn of neutral, whose closing axis
+        (where the hand is widest) points farthest from the neighbouring objects."""
         if closing_yaw is None:
-            return natural
+            if not neighbours or at is None:
+                return natural
+            best, best_cost = natural, math.inf
+            for k in range(-6, 7):
+                y = natural + k * math.pi / 12
+                ax = np.array([-math.sin(y), math.cos(y)])  # closing axis, TCP y
+                cost = 0.0
+                for nx, ny in neighbours:
+                    d = np.array([nx - at[0], ny - at[1]])
+                    r = float(np.linalg.norm(d))
+                    if r < 1e-6 or r > 0.25:
+                        continue
+                    along = abs(float(d @ ax)) / r  # 1 = right on the closing axis
+                    cost += along ** 2 / max(r, 0.03)
+                cost += 0.05 * abs(k) / 6
+                if cost < best_cost:
+                    best, best_cost = _wrap(y), cost
+            return best
         cands = [_wrap(closing_yaw - math.pi / 2), _wrap(closing_yaw + math.pi / 2)]
         return min(cands, key=lambda y: abs(_wrap(y - natural)))
 
     def removal(self, q0, g: GraspSpec, *, others_top: float = 0.0,
-                drop_xy: tuple[float, float] | None = None) -> RemovalPlan:
+                drop_xy: tuple[float, float] | None = None,
+                neighbours: list[tuple[float, float]] = ()) -> RemovalPlan:
         """Pick ``g`` and place it in the bin, from joints ``q0``. Raises Unreachable."""
         m, b, ws = self.config.motion, self.config.bin, self.config.workspace
         opened = self.config.robot.gripper_open
         q0 = np.asarray(q0, float)
         x, y = g.top[0], g.top[1]
-        yaw = self.choose_yaw(g.closing_yaw, self.natural_yaw(x, y))
+        yaw = self.choose_yaw(g.closing_yaw, self.natural_yaw(x, y), (x, y), list(neighbours))
         R = top_down(yaw)
         gz, approach, carry = self.grasp_heights(g, others_top)
         hang = max(gz - ws.table_z, 0.0)

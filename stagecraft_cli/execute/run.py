@@ -23,7 +23,7 @@ import numpy as np
 from stagecraft_cli import __version__
 from stagecraft_cli.errors import BadInput
 from stagecraft_cli.execute.backends.base import Attempt, Backend, MotionLog
-from stagecraft_cli.execute.config import RobotConfig, load_robot_config
+from stagecraft_cli.execute.config import RobotConfig
 from stagecraft_cli.execute.motion import GraspSpec, Planner, RemovalPlan, Unreachable
 from stagecraft_cli.execute.result import (
     CheckRecord,
@@ -132,8 +132,9 @@ def check_targets(inp: Inputs, planner: Planner) -> list[Check]:
         if t.name not in inp.remove:
             checks.append(Check(t.name, t, ["has a target but the plan does not remove it"]))
     tops = [t.grasp.position[2] for t in inp.targets.objects if t.grasp is not None]
+    checks = order_checks(checks)
     q = planner.home_q.copy()
-    for c in checks:
+    for i, c in enumerate(checks):
         t = c.target
         if c.name in inp.task_relevant:
             c.problems.append("the plan marks it task-relevant")
@@ -166,11 +167,27 @@ def check_targets(inp: Inputs, planner: Planner) -> list[Check]:
         if c.problems:
             continue
         try:
-            c.plan = planner.removal(q, grasp_spec(t), others_top=max(tops, default=0.0))
+            c.plan = planner.removal(q, grasp_spec(t), others_top=max(tops, default=0.0),
+                                     neighbours=_neighbours(checks[i + 1:]))
             q = c.plan.q_end
         except Unreachable as e:
             c.problems.append(f"unreachable: {e}")
     return checks
+
+
+def order_checks(checks: list[Check]) -> list[Check]:
+    """Tallest first: a tall object is what the arm would strike reaching for its neighbours
+    (ties and objects without a target keep the plan's order)."""
+    def top(c: Check) -> float:
+        t = c.target
+        return -(t.grasp.position[2] if t is not None and t.grasp is not None else -1.0)
+
+    return sorted(checks, key=top)
+
+
+def _neighbours(rest: list[Check]) -> list[tuple[float, float]]:
+    return [(c.target.grasp.position[0], c.target.grasp.position[1]) for c in rest
+            if c.target is not None and c.target.grasp is not None]
 
 
 class McapMotionLog(MotionLog):
@@ -268,7 +285,7 @@ def execute(inp: Inputs, config: RobotConfig, backend: Backend, opts: ExecuteOpt
     planning_s = _ms(t_start)
     results: list[ObjectResult] = []
     runnable: list[Check] = []
-    for c in checks:
+    for c in checks:  # in execution order (order_checks)
         t = c.target
         base = dict(name=c.name, description=inp.descriptions.get(c.name) or
                     (t.description if t else None),
@@ -317,7 +334,8 @@ def execute(inp: Inputs, config: RobotConfig, backend: Backend, opts: ExecuteOpt
                 continue
             try:
                 plan = planner.removal(backend.joint_positions(), grasp_spec(c.target),
-                                       others_top=max(tops, default=0.0))
+                                       others_top=max(tops, default=0.0),
+                                       neighbours=_neighbours(runnable[i:]))
             except Unreachable as e:
                 r.status, r.reason, r.phase = ObjectStatus.failed, f"unreachable from the " \
                     f"arm's pose now: {e}", "plan"

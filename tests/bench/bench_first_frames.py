@@ -9,8 +9,9 @@ same dataset, in the same run:
   ours    ``open_episodes(path).first_frames()`` (stagecraft's reader, pyarrow + PyAV);
   lerobot ``LeRobotDataset(root=...)[i]`` at each episode's first index, from the real lerobot
           0.4.4 in .venv-lerobot (torchcodec decoding; skipped if that venv is absent);
-  floor   a bare loop that reads each episode's from_timestamp and only seeks and decodes that
-          keyframe with PyAV.
+  floor   a bare loop that reads each episode's from_timestamp (pyarrow) and only seeks to that
+          keyframe and decodes its one packet with PyAV (draining the decoder, so that it does
+          not wait for the next packet), knowing the layout in advance and checking nothing.
 
 Every process also sums the pixel values of all frames it got, so the three are checked to have
 decoded the same frames. The dataset (our writer, smooth images) is cached under
@@ -60,11 +61,10 @@ keys = [k for k, f in info["features"].items() if f["dtype"] == "video"]
 cols = [f"videos/{k}/{c}" for k in keys for c in ("from_timestamp", "chunk_index", "file_index")]
 eps = {}
 for f in sorted(glob.glob(root + "/meta/episodes/*/*.parquet")):
-    t = pq.read_table(f, columns=["episode_index"] + cols).to_pydict()
+    t = pq.ParquetFile(f).read(columns=["episode_index"] + cols).to_pydict()
     for j, e in enumerate(t["episode_index"]):
         eps[e] = {c: t[c][j] for c in cols}
 containers, n, total = {}, 0, 0
-frames = {}
 for e in sorted(eps):
     for k in keys:
         path = root + "/" + info["video_path"].format(
@@ -76,12 +76,12 @@ for e in sorted(eps):
         c, s = containers[path]
         t = eps[e][f"videos/{k}/from_timestamp"]
         c.seek(round(t / s.time_base), stream=s, backward=True)
-        for frame in c.decode(s):
-            if frame.time >= t - 1e-4:
-                rgb = frame.to_ndarray(format="rgb24")
-                n += 1
-                total += int(rgb.sum(dtype="int64"))
-                break
+        packet = next(c.demux(s))  # the episode's keyframe
+        frame = (s.codec_context.decode(packet) or s.codec_context.decode(None))[0]
+        s.codec_context.flush_buffers()
+        rgb = frame.to_ndarray(format="rgb24")
+        n += 1
+        total += int(rgb.sum(dtype="int64"))
 print(n, total, 0)
 """
 
@@ -149,8 +149,7 @@ def time_process(cmd: list[str], env: dict[str, str] | None = None) -> tuple[flo
     return wall, cpu, proc.stdout.strip()
 
 
-def best_of(repeat: int, cmd: list[str], env=None) -> dict:
-    runs = [time_process(cmd, env) for _ in range(repeat)]
+def summary(runs: list[tuple[float, float, str]]) -> dict:
     outputs = {r[2] for r in runs}
     assert len(outputs) == 1, f"runs disagree: {outputs}"
     n, total, skipped = (int(x) for x in runs[0][2].split())
@@ -196,18 +195,22 @@ def main() -> None:
 
     root = dataset(args.cache, args.episodes, args.size, args.frames, args.codec)
     py = sys.executable
-    results = {
-        "ours": best_of(args.repeat, [py, "-c", OURS, str(root)], {**os.environ,
-                                                                    "PYTHONPATH": str(REPO)}),
-        "floor": best_of(args.repeat, [py, "-c", FLOOR, str(root)]),
+    contestants = {
+        "ours": ([py, "-c", OURS, str(root)], None),
+        "floor": ([py, "-c", FLOOR, str(root)], None),
     }
     why_not = "--no-lerobot" if args.no_lerobot else missing_reason()
-    if why_not is None:
-        with tempfile.TemporaryDirectory() as hf_home:
+    with tempfile.TemporaryDirectory() as hf_home:
+        if why_not is None:
             env = lerobot_env(Path(hf_home))
-            cmd = [str(LEROBOT_PYTHON), "-c", LEROBOT, str(root)]
-            time_process(cmd, env)  # warm the Hugging Face cache (untimed)
-            results["lerobot"] = best_of(args.repeat, cmd, env)
+            contestants["lerobot"] = ([str(LEROBOT_PYTHON), "-c", LEROBOT, str(root)], env)
+            time_process(*contestants["lerobot"])  # warm the Hugging Face cache (untimed)
+        # Interleaved rounds, so that a busy moment of a shared machine hits all alike.
+        runs: dict[str, list] = {name: [] for name in contestants}
+        for _ in range(args.repeat):
+            for name, (cmd, env) in contestants.items():
+                runs[name].append(time_process(cmd, env))
+    results = {name: summary(r) for name, r in runs.items()}
     sums = {r["pixel_sum"] for r in results.values()}
     frames = {r["frames"] for r in results.values()}
     assert frames == {2 * args.episodes}, f"frame counts differ: {results}"

@@ -7,6 +7,8 @@
    on one core) and its ratio to 1;
 3. one policy episode (weak, Three) without recording, and with recording at 256x192;
 4. ``record --workers 2``: episodes per minute and peak resident memory per worker.
+
+It times one core: run it on a quiet machine.
 """
 
 from __future__ import annotations
@@ -28,7 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 import stagecraft_cli.sim  # noqa: E402,F401  (MUJOCO_GL before mujoco)
 
 
-def _arm_motion(ws, seconds: float, cameras: tuple[str, ...], size=(128, 96), hz: float = 10.0):
+def _arm_motion(ws, seconds: float, cameras: tuple[str, ...], size=(128, 96), hz: float = 10.0,
+                depth: bool = True):
     from stagecraft_cli.sim.scene import HOME_Q
 
     home = np.asarray(HOME_Q)
@@ -41,7 +44,7 @@ def _arm_motion(ws, seconds: float, cameras: tuple[str, ...], size=(128, 96), hz
         ws.step()
         if cameras and k % every == 0:
             for c in cameras:
-                ws.render(c, *size, depth=True)
+                ws.render(c, *size, depth=depth)
     return seconds / (time.perf_counter() - t0)
 
 
@@ -63,11 +66,15 @@ def main() -> None:
     base = _arm_motion(ws, sim_s, ())
     ws.reset()
     cams = _arm_motion(ws, sim_s, ("front", "wrist"))
+    ws.reset()
+    rgb = _arm_motion(ws, sim_s, ("front", "wrist"), depth=False)
     ws.close()
     print(f"scene build (Three, 5 objects): {build * 1000:.0f} ms")
     print(f"[baseline] physics only, 500 Hz, control 50 Hz: {base:.1f}x real time")
     print(f"two 128x96 cameras RGB+depth at 10 Hz:       {cams:.1f}x real time "
           f"(goal >= 5x; {cams / base:.2f} of the baseline)")
+    print(f"two 128x96 cameras RGB only at 10 Hz:         {rgb:.1f}x real time "
+          f"({rgb / base:.2f} of the baseline)")
 
     n = 3 if a.quick else 6
     norec = [run_episode("red_cup", ("orange_cup", "tall_bottle", "brown_box"), s, "weak",

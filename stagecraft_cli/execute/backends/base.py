@@ -17,6 +17,7 @@ skeleton). Everything is planned and checked before ``start`` is called.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
@@ -24,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from stagecraft_cli.execute.motion import Planner, RemovalPlan, Segment, Unreachable
+from stagecraft_cli.execute.motion import Blocked, Planner, RemovalPlan, Segment, Unreachable
 
 
 @dataclass
@@ -80,8 +81,8 @@ class Backend(ABC):
     def remove(self, removal: RemovalPlan, planner: Planner) -> Attempt:
         """Take ``removal.name`` away (to the bin) and report."""
 
-    def go_home(self, planner: Planner) -> None:
-        """Return to the home pose at the end of the run."""
+    def go_home(self, planner: Planner) -> None:  # noqa: B027  (optional hook)
+        """Return to the home pose at the end of the run (nothing to do by default)."""
 
     def finish(self) -> dict[str, Any]:
         """Close; return facts for result.json (e.g. simulated time)."""
@@ -97,7 +98,8 @@ class ArmBackend(Backend):
 
     @abstractmethod
     def follow(self, segment: Segment) -> None:
-        """Track ``segment.q`` (one row per ``planner.dt``), gripper at ``segment.gripper``."""
+        """Track ``segment.q`` (one row per ``planner.dt``), gripper at ``segment.gripper``;
+        raise ``motion.Blocked`` when the arm does not reach the end."""
 
     @abstractmethod
     def set_gripper(self, width: float, duration: float) -> None:
@@ -129,7 +131,11 @@ class ArmBackend(Backend):
 
         for seg in removal.segments:
             if seg.kind in ("move", "joint"):
-                self.follow(seg)
+                try:
+                    self.follow(seg)
+                except Blocked as e:
+                    self._back_off(removal, planner)
+                    return done("failed", f"blocked: {e}", seg.label)
             elif seg.kind == "open":
                 self.set_gripper(seg.gripper, seg.duration)
             elif seg.kind == "grasp":
@@ -162,7 +168,8 @@ class ArmBackend(Backend):
                                  planner.config.motion.close_time)]
         for s in segs:
             if s.kind == "move":
-                self.follow(s)
+                with contextlib.suppress(Blocked):
+                    self.follow(s)
             else:
                 self.set_gripper(s.gripper, s.duration)
 
@@ -171,12 +178,11 @@ class ArmBackend(Backend):
         p, R = planner.kin.fk(q)
         lift_to = planner.config.workspace.table_z + planner.config.motion.transit_z
         if p[2] < lift_to - 1e-3:
-            try:
+            with contextlib.suppress(Unreachable, Blocked):
                 self.follow(planner.move(q, (p[0], p[1], lift_to), R, "up",
                                          planner.config.robot.gripper_open))
-            except Unreachable:
-                pass
-        self.follow(planner.home(self.joint_positions()))
+        with contextlib.suppress(Blocked):
+            self.follow(planner.home(self.joint_positions()))
 
 
 def wall() -> float:

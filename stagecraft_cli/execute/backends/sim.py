@@ -14,7 +14,7 @@ import numpy as np
 
 from stagecraft_cli.errors import BadInput
 from stagecraft_cli.execute.backends.base import ArmBackend, Check, MotionLog
-from stagecraft_cli.execute.motion import Planner, Segment
+from stagecraft_cli.execute.motion import Blocked, Planner, Segment
 
 VERIFY_SIZE = (320, 240)
 POSE_TOLERANCE = 0.002  # m: rebuilt scene vs the snapshot's inventory
@@ -31,9 +31,9 @@ def workspace_from_snapshot(path: str | Path):
     md = snap.metadata or {}
     missing = [k for k in ("task", "seed", "objects") if k not in md]
     if missing:
-        raise BadInput(f"the snapshot does not say how to rebuild its scene (no {', '.join(missing)}"
-                       " in its metadata): --backend sim needs a snapshot written by `stagecraft "
-                       "record --snapshot`", path=path)
+        raise BadInput("the snapshot does not say how to rebuild its scene (no "
+                       f"{', '.join(missing)} in its metadata): --backend sim needs a "
+                       "snapshot written by `stagecraft record --snapshot`", path=path)
     task = get_task(str(md["task"]))
     distractors = [o for o in md["objects"] if o not in task.task_objects]
     ws = Workspace(task, distractors, int(md["seed"]),
@@ -69,6 +69,7 @@ class SimBackend(ArmBackend):
         self._tick = 0
         self._owns = owns_workspace
         self._target_g = 0.08
+        self.blocked_tolerance = 0.05  # rad of tracking error that means a collision
 
     @classmethod
     def from_snapshot(cls, path: str | Path, **kw) -> SimBackend:
@@ -127,6 +128,11 @@ class SimBackend(ArmBackend):
             if float(np.max(np.abs(ws.q - segment.q_end))) < 0.01:
                 break
             self._step()
+        err = float(np.max(np.abs(ws.q - segment.q_end)))
+        if err > self.blocked_tolerance:
+            hit = ", ".join(ws.touching_robot()) or "something"
+            raise Blocked(f"{segment.label}: the arm stopped {err:.2f} rad short of its "
+                          f"target, against {hit}")
 
     def _set_g(self, width: float) -> None:
         self._target_g = float(width)

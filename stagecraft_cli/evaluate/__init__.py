@@ -1,0 +1,1 @@
+"""`stagecraft eval` and `stagecraft demo`: the closed loop, measured."""

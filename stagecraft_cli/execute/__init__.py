@@ -1,0 +1,1 @@
+"""The ``execute`` stage: kinematics (Pinocchio), motion primitives, safety checks, backends."""
