@@ -82,7 +82,7 @@ def _edit_targets(src: Path, dst: Path, name: str, **pos) -> Path:
 def test_sim_removes_the_planned_objects_from_ground_targets(scene, tmp_path, capsys):
     out = tmp_path / "result.json"
     code = run_cli(["execute", str(scene / "plan.json"), str(scene / "targets.json"),
-                    "-o", str(out)], capsys)
+                    "-o", str(out), "--log-fps", "2"], capsys)
     assert code == 0, capsys.readouterr().err
     res = json.loads(out.read_text())
     assert res["schema"] == {"name": "stagecraft.result", "version": 1}
@@ -104,7 +104,7 @@ def test_sim_removes_the_planned_objects_from_ground_targets(scene, tmp_path, ca
         topics = {c.topic for c in reader.get_summary().channels.values()}
         counts = reader.get_summary().statistics.channel_message_counts
     assert {"/joint_states", "/action", "/camera/front/image", "/camera/wrist/image"} <= topics
-    assert sum(counts.values()) > 100
+    assert sum(counts.values()) > 40
 
 
 def test_dry_run_writes_trajectories_within_limits_and_moves_nothing(scene, tmp_path, capsys):

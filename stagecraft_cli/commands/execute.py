@@ -40,6 +40,8 @@ def register(app: typer.Typer) -> None:
         log: str = typer.Option(None, "--log", help="MCAP log of the motion (default: beside "
                                  "result.json, execute.mcap); '' for none"),
         no_frames: bool = typer.Option(False, "--no-frames", help="log joint states only"),
+        log_fps: float = typer.Option(10.0, "--log-fps", min=0.5, max=50.0,
+                                      help="log samples (and camera frames) per second"),
         trajectory: Path = typer.Option(None, "--trajectory", help="write the planned joint "
                                         "trajectories here (dry-run: default trajectory.json)"),
         skip: list[str] = typer.Option([], "--skip", help="objects not to remove (repeatable or "
@@ -99,10 +101,12 @@ def register(app: typer.Typer) -> None:
         from stagecraft_cli.execute.motion import Planner
 
         planner = Planner(cfg)
-        be, scene_ref = make_backend(backend, scene=scene, targets=inp.targets)
+        be, scene_ref = make_backend(backend, scene=scene, targets=inp.targets,
+                                     log_fps=log_fps)
         opts = ExecuteOptions(skip=names, skip_unsafe=skip_unsafe, log_path=log_path,
-                              log_frames=not no_frames, trajectory_path=trajectory, force=force,
-                              scene_ref=scene_ref, allow_other_plan=allow_other_plan)
+                              log_frames=not no_frames, log_fps=log_fps,
+                              trajectory_path=trajectory, force=force, scene_ref=scene_ref,
+                              allow_other_plan=allow_other_plan)
         result = execute(inp, cfg, be, opts, planner=planner,
                          progress=lambda m: err_console.print(m, highlight=False))
         write_text(output, result.dump_json())

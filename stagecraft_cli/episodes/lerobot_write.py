@@ -84,6 +84,10 @@ class VideoEncoder:
             raise BadInput(f"image size {width}x{height}: width and height must be even "
                            "(yuv420p video)")
         name, options = ENCODERS[codec]
+        if name == "libsvtav1":
+            # SVT-AV1 prints its whole configuration to stderr for every encoder unless told
+            # otherwise (1 = errors only); a user's own setting wins.
+            os.environ.setdefault("SVT_LOG", "1")
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self.width, self.height = width, height

@@ -131,7 +131,6 @@ def check_targets(inp: Inputs, planner: Planner) -> list[Check]:
     for t in inp.targets.objects:
         if t.name not in inp.remove:
             checks.append(Check(t.name, t, ["has a target but the plan does not remove it"]))
-    tops = [t.grasp.position[2] for t in inp.targets.objects if t.grasp is not None]
     checks = order_checks(checks)
     q = planner.home_q.copy()
     for i, c in enumerate(checks):
@@ -167,7 +166,7 @@ def check_targets(inp: Inputs, planner: Planner) -> list[Check]:
         if c.problems:
             continue
         try:
-            c.plan = planner.removal(q, grasp_spec(t), others_top=max(tops, default=0.0),
+            c.plan = planner.removal(q, grasp_spec(t), others_top=_top(checks[i + 1:]),
                                      neighbours=_neighbours(checks[i + 1:]))
             q = c.plan.q_end
         except Unreachable as e:
@@ -183,6 +182,12 @@ def order_checks(checks: list[Check]) -> list[Check]:
         return -(t.grasp.position[2] if t is not None and t.grasp is not None else -1.0)
 
     return sorted(checks, key=top)
+
+
+def _top(rest: list[Check]) -> float:
+    """Highest top of the targets still on the table after this one (it is carried over them)."""
+    return max((c.target.grasp.position[2] for c in rest
+                if c.target is not None and c.target.grasp is not None), default=0.0)
 
 
 def _neighbours(rest: list[Check]) -> list[tuple[float, float]]:
@@ -316,7 +321,6 @@ def execute(inp: Inputs, config: RobotConfig, backend: Backend, opts: ExecuteOpt
     trajectory: dict[str, Any] = {"joint_names": list(planner.kin.arm_joints),
                                   "dt_s": planner.dt, "objects": [], "home": None}
     by_name = {r.name: r for r in results}
-    tops = [t.grasp.position[2] for t in inp.targets.objects if t.grasp is not None]
     backend_info: dict[str, Any] = {}
     try:
         backend.start(planner, log)
@@ -334,7 +338,7 @@ def execute(inp: Inputs, config: RobotConfig, backend: Backend, opts: ExecuteOpt
                 continue
             try:
                 plan = planner.removal(backend.joint_positions(), grasp_spec(c.target),
-                                       others_top=max(tops, default=0.0),
+                                       others_top=_top(runnable[i:]),
                                        neighbours=_neighbours(runnable[i:]))
             except Unreachable as e:
                 r.status, r.reason, r.phase = ObjectStatus.failed, f"unreachable from the " \
@@ -388,7 +392,8 @@ def execute(inp: Inputs, config: RobotConfig, backend: Backend, opts: ExecuteOpt
 
 
 def make_backend(kind: str, *, scene: str | Path | None, targets: Targets,
-                 log_cameras=("front", "wrist")) -> tuple[Backend, FileRef | None]:
+                 log_cameras=("front", "wrist"), log_fps: float = 10.0
+                 ) -> tuple[Backend, FileRef | None]:
     """The backend for ``--backend`` and the scene reference it was built from."""
     if kind == "dry-run":
         from stagecraft_cli.execute.backends.dryrun import DryRunBackend
@@ -419,4 +424,4 @@ def make_backend(kind: str, *, scene: str | Path | None, targets: Targets,
         raise BadInput(f"the targets were grounded in another scene (targets.json records "
                        f"{snap.path}, {snap.digest[:19]}...; this snapshot is "
                        f"{ref.digest[:19]}...)", path=js)
-    return SimBackend.from_snapshot(js, log_cameras=log_cameras), ref
+    return SimBackend.from_snapshot(js, log_cameras=log_cameras, log_fps=log_fps), ref

@@ -124,7 +124,9 @@ class Workspace:
             elif name == "table":
                 seg[g] = S.SEG_TABLE
         self._geom_seg = seg
-        self._renderers: dict[tuple[int, int], object] = {}
+        self._renderer = None  # a render.CameraRenderer, made on first use
+        self._camera_ids = {c: m.camera(c).id for c in S.CAMERAS}
+        self._far_depth = 0.999 * float(m.vis.map.zfar * m.stat.extent)
         self.attached: str | None = None
         self._gripper_cmd = S.MAX_FINGER
         self._bin_drops = 0
@@ -155,8 +157,7 @@ class Workspace:
         self.attached = None
         self._bin_drops = 0
         mj.mj_forward(m, d)
-        for _ in range(100):
-            mj.mj_step(m, d)
+        mj.mj_step(m, d, 100)
         d.time = 0.0
         mj.mj_forward(m, d)
         return self.observe(cameras=())
@@ -205,8 +206,7 @@ class Workspace:
         """Advance ``ticks`` control ticks of 20 ms each (10 physics steps of 2 ms)."""
         mj = self._mj
         for _ in range(ticks):
-            for _ in range(SUBSTEPS):
-                mj.mj_step(self.model, self.data)
+            mj.mj_step(self.model, self.data, SUBSTEPS)
             if (self.grasp_mode == "weld" and self.attached is None
                     and self._gripper_cmd < S.MAX_FINGER - 1e-6):
                 touched = self.touching_both_fingers()
@@ -359,40 +359,32 @@ class Workspace:
     def cameras(self) -> tuple[str, ...]:
         return tuple(S.CAMERAS)
 
-    def _renderer(self, width: int, height: int):
-        key = (width, height)
-        r = self._renderers.get(key)
+    def _camera_renderer(self):
+        r = self._renderer
         if r is None:
-            r = self._mj.Renderer(self.model, height=height, width=width)
-            for f in (self._mj.mjtRndFlag.mjRND_SHADOW, self._mj.mjtRndFlag.mjRND_REFLECTION,
-                      self._mj.mjtRndFlag.mjRND_SKYBOX):
-                r.scene.flags[f] = 0
-            self._renderers[key] = r
+            from stagecraft_cli.sim.render import CameraRenderer
+
+            r = self._renderer = CameraRenderer(self.model)
         return r
 
     def render(self, camera: str, width: int = 256, height: int = 192, *, depth: bool = True,
                segmentation: bool = False) -> CameraFrame:
-        """Render one camera now: RGB, optional depth (m) and segmentation ids."""
-        if camera not in S.CAMERAS:
+        """Render one camera now: RGB, optional depth (m) and segmentation ids.
+
+        One render pass for RGB with or without depth; segmentation adds a second."""
+        cid = self._camera_ids.get(camera)
+        if cid is None:
             raise BadInput(f"unknown camera {camera!r} (known: {', '.join(S.CAMERAS)})")
-        r = self._renderer(width, height)
-        r.update_scene(self.data, camera=camera)
-        rgb = r.render().copy()
-        dep = seg = None
-        if segmentation:
-            r.enable_segmentation_rendering()
-            raw = r.render()
-            r.disable_segmentation_rendering()
-            hit = (raw[:, :, 0] >= 0) & (raw[:, :, 1] == int(self._mj.mjtObj.mjOBJ_GEOM))
+        rgb, dep, geom = self._camera_renderer().render(self.data, cid, width, height,
+                                                        depth=depth, segmentation=segmentation)
+        seg = None
+        if geom is not None:
+            hit = geom >= 0
             seg = np.zeros((height, width), dtype=np.uint16)
-            seg[hit] = self._geom_seg[raw[:, :, 0][hit]]
-        if depth:
-            r.enable_depth_rendering()
-            dep = r.render().astype(np.float32)
-            r.disable_depth_rendering()
+            seg[hit] = self._geom_seg[geom[hit]]
+        if dep is not None:
             # nothing drawn there: the far clipping plane
-            far = float(self.model.vis.map.zfar * self.model.stat.extent)
-            dep[dep >= 0.999 * far] = 0.0
+            dep[dep >= self._far_depth] = 0.0
         return CameraFrame(rgb=rgb, depth=dep, segmentation=seg,
                            calibration=calibration(self.model, self.data, camera, width, height))
 
@@ -418,9 +410,9 @@ class Workspace:
                               metadata=meta, force=force)
 
     def close(self) -> None:
-        for r in self._renderers.values():
-            r.close()
-        self._renderers.clear()
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
 
     def __enter__(self) -> Workspace:
         return self
