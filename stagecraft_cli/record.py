@@ -153,9 +153,14 @@ def validate(settings: RecordSettings, configs: list[SceneConfig]) -> None:
     from stagecraft_cli.sim.scene import CAMERAS
 
     task = get_task(settings.task)
-    if settings.policy not in POLICIES:
-        raise BadInput(f"unknown policy {settings.policy!r} (known: {', '.join(POLICIES)})")
-    if task.name not in TASK_LOOKS:
+    if settings.policy.startswith("lerobot:"):  # a LeRobot checkpoint (sim/lerobot_policy.py)
+        from stagecraft_cli.sim.lerobot_policy import check_spec
+
+        check_spec(settings.policy)
+    elif settings.policy not in POLICIES:
+        raise BadInput(f"unknown policy {settings.policy!r} (known: {', '.join(POLICIES)}, "
+                       "or lerobot:PATH)")
+    elif task.name not in TASK_LOOKS:
         raise BadInput(f"no scripted policy for task {task.name!r}")
     for c in settings.cameras:
         if c not in CAMERAS:
@@ -304,6 +309,8 @@ def _worker(wid: int, settings: dict, staging: str, tasks, results) -> None:
     from stagecraft_cli.sim.rollout import run_episode
 
     s = RecordSettings(**{**settings, "cameras": tuple(settings["cameras"])})
+    if s.policy.startswith("lerobot:"):
+        from stagecraft_cli.sim.lerobot_policy import run_episode  # noqa: F811
     while True:
         item = tasks.get()
         if item is None:

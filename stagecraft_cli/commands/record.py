@@ -27,7 +27,8 @@ def register(app: typer.Typer) -> None:
         task: str = typer.Option("red_cup", "--task", "-t",
                                  help="Task: red_cup or block_in_bowl."),
         policy: str = typer.Option("weak", "--policy", "-p", help="Scripted policy: weak or "
-                                   "strong."),
+                                   "strong; or lerobot:PATH, a LeRobot checkpoint folder (see "
+                                   "docs/lerobot.md)."),
         preset: list[str] = typer.Option([], "--preset", help="Scene preset (repeatable): Zero, "
                                          "One, Two, Three, Harmless, Lookalike, Obstruction, "
                                          "Neighbour."),

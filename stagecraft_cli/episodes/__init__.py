@@ -10,25 +10,39 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from stagecraft_cli.episodes.model import (
-    CameraCalibration,
-    Episode,
-    EpisodeSet,
-    Inventory,
-    InventoryObject,
-    Label,
-    LabelRecord,
-    Outcome,
-    Pose,
-    SourceRef,
-)
 from stagecraft_cli.errors import BadInput
+
+if TYPE_CHECKING:
+    from stagecraft_cli.episodes.model import (
+        CameraCalibration,
+        Episode,
+        EpisodeSet,
+        Inventory,
+        InventoryObject,
+        Label,
+        LabelRecord,
+        Outcome,
+        Pose,
+        SourceRef,
+    )
 
 __all__ = [
     "CameraCalibration", "Episode", "EpisodeSet", "Inventory", "InventoryObject", "Label",
     "LabelRecord", "Outcome", "Pose", "SourceRef", "detect_format", "open_episodes",
 ]
+_MODEL_NAMES = set(__all__) - {"detect_format", "open_episodes"}
+
+
+def __getattr__(name: str) -> Any:
+    # The model (and pydantic) loads only when asked for: reading first frames does not need it.
+    if name in _MODEL_NAMES:
+        from stagecraft_cli.episodes import model
+
+        return getattr(model, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 

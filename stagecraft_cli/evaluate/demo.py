@@ -14,7 +14,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-SAMPLE = Path(__file__).resolve().parents[2] / "datasets" / "red_cup-weak-buffer"
+SAMPLE = Path(__file__).resolve().parents[2] / "datasets" / "red_cup_weak"
 
 
 @dataclass

@@ -9,7 +9,9 @@ RGB or RGB + depth is one pass, anything with segmentation is two.
 One GL context, one ``MjrContext`` and one ``MjvScene`` per model serve every image size up to
 the model's offscreen buffer (``visual/global offwidth x offheight``): each size is a viewport
 of the same framebuffer, which is what ``mujoco.Renderer`` draws into too, so the pixels are
-the same as one ``mujoco.Renderer`` per size gives, at one context's memory.
+the same as one ``mujoco.Renderer`` per size gives, at one context's memory. A closed
+renderer's GL context is kept for the next renderer made in the same thread (the
+``MjrContext``, which holds the model's meshes and textures, is freed).
 
 Depth is linearised exactly as ``mujoco.Renderer`` does it (MuJoCo 4.0.1,
 ``mujoco/rendering/classic/renderer.py``): reversed-Z depth map, clip planes ``znear * extent``
@@ -18,7 +20,16 @@ and ``zfar * extent`` in float32, the hyperbola undone in float64, the result ca
 
 from __future__ import annotations
 
+import contextlib
+import threading
+
 import numpy as np
+
+# GL contexts given back by ``CameraRenderer.close()``, per thread (a context is current in one
+# thread only). Reusing one skips EGL context creation and llvmpipe's shader compilation, about
+# 40 ms of the first frame of every new workspace (each episode builds one).
+_IDLE_GL: dict[int, list] = {}
+_MAX_IDLE_PER_THREAD = 2
 
 
 def _gl_context_class():
@@ -51,9 +62,11 @@ class CameraRenderer:
             self.scene.flags[f] = 0
         self._seg_flags = (int(mujoco.mjtRndFlag.mjRND_SEGMENT),
                            int(mujoco.mjtRndFlag.mjRND_IDCOLOR))
+        self._thread = threading.get_ident()
         cls = _gl_context_class()
         if cls is not None:
-            self._gl = cls(self.max_width, self.max_height)
+            idle = _IDLE_GL.get(self._thread)
+            self._gl = idle.pop() if idle else cls(self.max_width, self.max_height)
             self._gl.make_current()
         self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._con)
@@ -148,20 +161,26 @@ class CameraRenderer:
                 lut[g.segid + 1] = g.objid
         return lut[code]
 
-    def close(self) -> None:
-        if self._con is not None:
-            if self._gl is not None:
-                with self._gl.as_current():
-                    self._con.free()
+    def close(self, *, keep_context: bool = True) -> None:
+        """Free the ``MjrContext``; keep the GL context for the next renderer in this thread
+        (``keep_context=False``, or from another thread: destroy it)."""
+        gl, self._gl = self._gl, None
+        con, self._con = self._con, None
+        if con is not None:
+            if gl is not None:
+                with gl.as_current():
+                    con.free()
             else:
-                self._con.free()
-        self._con = None
-        if self._gl is not None:
-            self._gl.free()
-        self._gl = None
+                con.free()
+        if gl is None:
+            return
+        idle = _IDLE_GL.setdefault(self._thread, [])
+        if (keep_context and threading.get_ident() == self._thread
+                and len(idle) < _MAX_IDLE_PER_THREAD):
+            idle.append(gl)
+        else:
+            gl.free()
 
     def __del__(self) -> None:
-        try:
-            self.close()
-        except Exception:  # noqa: BLE001 (interpreter shutdown)
-            pass
+        with contextlib.suppress(Exception):  # interpreter shutdown
+            self.close(keep_context=False)
