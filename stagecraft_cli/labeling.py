@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import csv
 import getpass
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +20,7 @@ from stagecraft_cli.episodes.model import (
     Outcome,
 )
 from stagecraft_cli.errors import BadInput
+from stagecraft_cli.util.jsonl import read_jsonl
 
 _TRUE = {"success", "succeeded", "true", "1", "yes", "y", "s", "pass", "ok"}
 _FALSE = {"failure", "failed", "fail", "false", "0", "no", "n", "f"}
@@ -66,25 +66,16 @@ class Update:
 
 def read_import(path: Path) -> list[Update]:
     """Read a CSV (columns episode, outcome|success, objects) or JSONL file of labels."""
-    if not path.is_file():
-        raise BadInput("no such file", path=path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as e:
-        raise BadInput(f"cannot read ({e})", path=path) from None
     rows: list[tuple[int, dict]] = []
     if path.suffix.lower() in (".jsonl", ".ndjson", ".json"):
-        for n, line in enumerate(text.splitlines(), 1):
-            if not line.strip():
-                continue
-            try:
-                obj = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise BadInput(f"line {n}: not JSON ({e.msg})", path=path) from None
-            if not isinstance(obj, dict):
-                raise BadInput(f"line {n}: expected a JSON object", path=path)
-            rows.append((n, obj))
+        rows = read_jsonl(path)
     else:
+        if not path.is_file():
+            raise BadInput("no such file", path=path)
+        try:
+            text = path.read_text(encoding="utf-8-sig")
+        except (OSError, UnicodeDecodeError) as e:
+            raise BadInput(f"cannot read ({e})", path=path) from None
         reader = csv.DictReader(text.splitlines())
         if not reader.fieldnames:
             raise BadInput("empty CSV: expected a header row with episode,outcome,objects",

@@ -43,8 +43,9 @@ def test_jsonl_import(tmp_path):
 
 
 @pytest.mark.parametrize("name,text,msg", [
-    ("a.jsonl", '{"episode": 1, "success": true}\nnot json\n', r"a.jsonl: line 2: not JSON"),
-    ("b.jsonl", '[1, 2]\n', r"line 1: expected a JSON object"),
+    ("a.jsonl", '{"episode": 1, "success": true}\nnot json\n',
+     r"a.jsonl: line 2 is not valid JSON"),
+    ("b.jsonl", '[1, 2]\n', r"line 1 is not a JSON object"),
     ("c.csv", "outcome\nsuccess\n", r"c.csv:2: no episode column"),
     ("d.csv", "", r"empty CSV"),
     ("e.csv", "episode,outcome\n1,perhaps\n", r"e.csv:2: outcome 'perhaps'"),

@@ -15,37 +15,20 @@ in ``lerobot_v3.py``.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 from stagecraft_cli.episodes.lerobot_v3 import EpisodeEntry, LeRobotBase
 from stagecraft_cli.errors import BadInput, EpisodeError
+from stagecraft_cli.util.jsonl import read_jsonl as _read_jsonl
 
 DEFAULT_DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
 DEFAULT_VIDEO_PATH = "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4"
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    """Rows of a JSON-lines file; a bad line is a one-line error naming the file and line."""
-    if not path.is_file():
-        raise BadInput("missing meta file", path=path)
-    rows = []
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as e:
-        raise BadInput(f"unreadable ({e})", path=path) from None
-    for n, line in enumerate(text.splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError as e:
-            raise BadInput(f"line {n} is not valid JSON ({e.msg})", path=path) from None
-        if not isinstance(row, dict):
-            raise BadInput(f"line {n} is not a JSON object", path=path)
-        rows.append(row)
-    return rows
+    """Rows of a JSON-lines meta file; a bad line is a one-line error naming the file and line."""
+    return [row for _, row in _read_jsonl(path, missing="missing meta file")]
 
 
 class LeRobotV21Dataset(LeRobotBase):
