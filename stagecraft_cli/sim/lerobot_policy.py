@@ -22,6 +22,7 @@ a learned policy does not say when it is done, and success is measured at the en
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import struct
@@ -220,7 +221,7 @@ def _crop_resize(img: np.ndarray, h: int, w: int) -> np.ndarray:
     import cv2
 
     H, W = img.shape[:2]
-    if (H, W) == (h, w):
+    if (h, w) == (H, W):
         return img
     if abs(W * h - H * w) > max(W, H):  # aspect ratios differ by more than a pixel
         if W * h > H * w:
@@ -249,7 +250,7 @@ class LeRobotPolicy:
         self.checkpoint = Path(checkpoint)
         check_checkpoint(self.checkpoint)
         self.python = Path(python) if python else lerobot_python()
-        self._log = tempfile.TemporaryFile()
+        self._log = tempfile.TemporaryFile()  # noqa: SIM115 (closed in close())
         args = [str(self.python), "-I", str(Path(__file__).resolve()), "serve",
                 str(self.checkpoint.resolve())] + (["--device", device] if device else [])
         self._proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
@@ -344,10 +345,8 @@ class LeRobotPolicy:
         from stagecraft_cli.errors import StageCraftError
 
         assert self._proc.stdin is not None
-        try:
-            send(self._proc.stdin, header, arrays)  # type: ignore[arg-type]
-        except (BrokenPipeError, OSError):
-            pass  # reported by _receive with the process's output
+        with contextlib.suppress(BrokenPipeError, OSError):  # _receive reports it, with the
+            send(self._proc.stdin, header, arrays)  # type: ignore[arg-type]  # process's output
         reply, out = self._receive(doing)
         if not reply.get("ok"):
             raise StageCraftError(f"the lerobot policy failed while {doing}: "

@@ -12,7 +12,8 @@ post-processors), as lerobot's training does.
 
 With OBS.npz (keys ``front``, ``wrist``: RGB (192, 256, 3) uint8; ``state``: (8,) float32) the
 script computes the action from lerobot's side alone: images averaged over 4x4 blocks (the
-area resize of an exact quarter), lerobot's own inference steps, and writes it to EXPECTED.npz (key ``action``).
+area resize of an exact quarter), lerobot's own inference steps, and writes it to EXPECTED.npz
+(key ``action``).
 """
 
 from __future__ import annotations
