@@ -29,6 +29,7 @@ check() {
     HF_DATASETS_OFFLINE=1 HF_HOME="$hf" "$PY" -c '
 import torchvision, torchcodec.decoders  # both snags
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 ' >/dev/null 2>&1 || rc=$?
   rm -rf "$hf"
   return $rc
@@ -57,6 +58,11 @@ PIP=(pip_quiet "$PY" -m pip install --quiet --disable-pip-version-check)
 # What lerobot.datasets imports, within lerobot's own bounds where it states them.
 "${PIP[@]}" "datasets>=4,<5" "huggingface-hub>=0.34.2,<0.36" "av>=15,<16" \
   "accelerate>=1.10,<2" "packaging>=24.2,<26" pillow
+# What lerobot.policies.factory imports (loading a policy checkpoint: `record --policy
+# lerobot:PATH`, stagecraft_cli/sim/lerobot_policy.py), within lerobot's own bounds.
+"${PIP[@]}" "draccus==0.10.0" "einops>=0.8,<0.9" "imageio>=2.34,<3" "diffusers>=0.27.2,<0.36" \
+  "pyserial>=3.5,<4" "deepdiff>=7.0.1,<9" "termcolor>=2.4,<4" "jsonlines>=4,<5" \
+  "gymnasium>=1.1.1,<2"
 
 SITE="$("$PY" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
 

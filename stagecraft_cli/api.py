@@ -45,7 +45,7 @@ from stagecraft_cli.ground.targets import Targets
 from stagecraft_cli.reason.plan import Plan, PlanInput
 
 if TYPE_CHECKING:
-    from stagecraft_cli.reason.run import ReasonOptions
+    from stagecraft_cli.reason.run import ReasonOptions, SceneInput
 
 __all__ = [
     "BadInput", "Buffer", "Plan", "Result", "StageConfig", "StageCraft", "StageCraftError",
@@ -154,8 +154,8 @@ class Buffer:
         for root in (self.path, self.grow_into):
             if root is None or not root.exists():
                 continue
-            files = sorted(x for x in root.rglob("*") if x.is_file()) if root.is_dir() \
-                else [root]
+            files: list[str | Path] = sorted(
+                (x for x in root.rglob("*") if x.is_file()), key=str) if root.is_dir() else [root]
             out.append(PlanInput(role="episodes", path=str(root), digest=(
                 files_digest(files) if root.is_dir() else file_digest(root))))
         if not out and self.episodes:
@@ -189,10 +189,11 @@ def load_buffer(path: str | Path, *, grow_into: str | Path | None = None,
         es = open_episodes(root, strict=strict)
         got = es.episodes()
         warnings += list(getattr(es, "warnings", []) or [])
-        warnings += [bad.message for bad in es.skipped]
+        skipped = list(getattr(es, "skipped", []) or [])
+        warnings += [bad.message for bad in skipped]
         if not got:
-            raise BadInput("no readable episodes" + (f" ({len(es.skipped)} skipped)"
-                                                      if es.skipped else ""), path=root)
+            raise BadInput("no readable episodes" + (f" ({len(skipped)} skipped)"
+                                                      if skipped else ""), path=root)
         eps += got
     return Buffer(eps, path=path, grow_into=grow_into, warnings=warnings)
 
@@ -231,7 +232,7 @@ def _persist(ep: Episode, root: Path) -> Episode:
 
 
 # ---------------------------------------------------------------------------- the stages
-def _scene_input(scene: SceneSpec, cameras: Sequence[str] | None):
+def _scene_input(scene: SceneSpec, cameras: Sequence[str] | None) -> SceneInput:
     from stagecraft_cli.reason.run import load_scene
 
     if isinstance(scene, str | Path):

@@ -27,10 +27,14 @@ import json
 import os
 import struct
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from stagecraft_cli.sim.rollout import EpisodeResult
 
 PREFIX = "lerobot:"
 STATE_DIM = 8  # 7 arm joints + gripper width
@@ -45,7 +49,7 @@ READY_TIMEOUT_S = 300.0
 # ---------------------------------------------------------------------------- wire format
 def send(stream: BinaryIO, header: dict[str, Any],
          arrays: dict[str, np.ndarray] | None = None) -> None:
-    arrays = {k: np.ascontiguousarray(v) for k, v in (arrays or {}).items()}
+    arrays = {k: np.asarray(v, order="C") for k, v in (arrays or {}).items()}  # keeps 0-d
     head = dict(header)
     head["arrays"] = [[k, v.dtype.str, list(v.shape)] for k, v in arrays.items()]
     raw = json.dumps(head).encode()
@@ -111,7 +115,7 @@ def serve(checkpoint: str, device: str | None = None) -> int:
             send(out, {"ok": False, "error": f"{type(e).__name__}: {e}"})
 
 
-def _load(checkpoint: str, device: str | None):
+def _load(checkpoint: str, device: str | None) -> tuple[Any, Any, Any, dict[str, Any], Any]:
     import torch
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
@@ -127,11 +131,11 @@ def _load(checkpoint: str, device: str | None):
         preprocessor_overrides={"device_processor": {"device": cfg.device}})
     dev = torch.device(cfg.device)
 
-    def feats(d: dict) -> dict[str, dict[str, Any]]:
+    def feats(d: dict[str, Any]) -> dict[str, dict[str, Any]]:
         return {k: {"type": str(getattr(f.type, "value", f.type)), "shape": list(f.shape)}
                 for k, f in d.items()}
 
-    def run(arrays: dict[str, np.ndarray], task: str):
+    def run(arrays: dict[str, np.ndarray], task: str) -> tuple[np.ndarray, dict[str, Any]]:
         # lerobot's own inference sequence (lerobot.utils.control_utils.predict_action)
         obs = {k: np.array(v) for k, v in arrays.items()}
         with torch.inference_mode():
@@ -274,13 +278,13 @@ class LeRobotPolicy:
             raise
 
     # ------------------------------------------------------------------ features
-    def _map_features(self, hello: dict, cameras: dict[str, str],
+    def _map_features(self, hello: dict[str, Any], cameras: dict[str, str],
                       sim_cameras: tuple[str, ...]) -> None:
         from stagecraft_cli.errors import BadInput
 
         where = self.checkpoint
-        ins: dict[str, dict] = hello["input_features"]
-        outs: dict[str, dict] = hello["output_features"]
+        ins: dict[str, dict[str, Any]] = hello["input_features"]
+        outs: dict[str, dict[str, Any]] = hello["output_features"]
         self.images: dict[str, tuple[str, int, int]] = {}  # feature -> (camera, H, W)
         for key, f in ins.items():
             if f["type"] == "VISUAL":
@@ -327,7 +331,7 @@ class LeRobotPolicy:
                 "camera_map": {k: c for k, (c, _, _) in self.images.items()}}
 
     # ------------------------------------------------------------------ requests
-    def _receive(self, doing: str) -> tuple[dict, dict[str, np.ndarray]]:
+    def _receive(self, doing: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         from stagecraft_cli.errors import StageCraftError
 
         assert self._proc.stdout is not None
@@ -340,8 +344,8 @@ class LeRobotPolicy:
                                   f"{self._tail()}", path=self.checkpoint,
                                   exit_code=1) from None
 
-    def _request(self, header: dict, arrays: dict[str, np.ndarray] | None = None,
-                 doing: str = "acting") -> tuple[dict, dict[str, np.ndarray]]:
+    def _request(self, header: dict[str, Any], arrays: dict[str, np.ndarray] | None = None,
+                 doing: str = "acting") -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         from stagecraft_cli.errors import StageCraftError
 
         assert self._proc.stdin is not None
@@ -432,11 +436,12 @@ def check_spec(spec: str) -> None:
 
 
 # ---------------------------------------------------------------------------- one episode
-def run_episode(task: str, objects, seed: int, policy: str, *, fps: float = 10.0,
-                cameras=("front", "wrist"), size: tuple[int, int] = (256, 192),
-                depth: bool = True, record: bool = True, max_time: float = 16.0,
-                grasp_mode: str = "weld", episode_id: str | None = None,
-                metadata: dict | None = None):
+def run_episode(task: str, objects: Sequence[str], seed: int, policy: str, *,
+                fps: float = 10.0, cameras: Sequence[str] = ("front", "wrist"),
+                size: tuple[int, int] = (256, 192), depth: bool = True, record: bool = True,
+                max_time: float = 16.0, grasp_mode: str = "weld",
+                episode_id: str | None = None, metadata: dict[str, Any] | None = None
+                ) -> EpisodeResult:
     """``sim.rollout.run_episode`` for a ``lerobot:PATH`` policy (same arguments and result).
 
     Frame ``i`` holds the cameras and state the policy saw and the action it chose from them
@@ -451,27 +456,28 @@ def run_episode(task: str, objects, seed: int, policy: str, *, fps: float = 10.0
 
     t0 = time.perf_counter()
     pol = policy_for(policy)
-    ws = Workspace(task, objects, seed, grasp_mode=grasp_mode)
+    ws = Workspace(task, tuple(objects), seed, grasp_mode=grasp_mode)
     try:
         W, H = size
         inventory = ws.inventory()
         shown = list(dict.fromkeys([*cameras, *pol.cameras]))
-        images: dict[str, list] = {c: [] for c in cameras}
-        depths: dict[str, list] = {c: [] for c in cameras} if depth else {}
-        calib: dict = {}
-        states, actions = [], []
+        frames: dict[str, np.ndarray] = {}
+        images: dict[str, list[np.ndarray]] = {c: [] for c in cameras}
+        depths: dict[str, list[np.ndarray]] = {c: [] for c in cameras} if depth else {}
+        calib: dict[str, Any] = {}
+        states: list[np.ndarray] = []
+        actions: list[np.ndarray] = []
         every = max(int(round(1.0 / (fps * CONTROL_DT))), 1)
         pol.reset()
         first_actions: list[list[float]] = []
         while ws.time < max_time - 1e-9:
             obs = ws.observe(cameras=(), depth=False)
-            frames = {}
             for c in shown:
                 f = ws.render(c, W, H, depth=depth and c in cameras)
                 frames[c] = f.rgb
                 if c in cameras and record:
                     images[c].append(f.rgb)
-                    if depth:
+                    if depth and f.depth is not None:
                         depths[c].append(f.depth)
                     calib.setdefault(c, f.calibration)
             a = pol.act(frames, obs.state, ws.task.instruction)
@@ -490,7 +496,8 @@ def run_episode(task: str, objects, seed: int, policy: str, *, fps: float = 10.0
                 "lerobot": {**pol.describe(), "calls": pol.calls, "seen": pol.last_seen,
                             "first_actions": first_actions},
                 "timed_out": True,
-                "final_poses": {o.name: list(o.pose.position) for o in final.objects}}
+                "final_poses": {o.name: list(o.pose.position) for o in final.objects
+                                if o.pose is not None}}
         rec = None
         if record:
             meta = dict(info)

@@ -139,15 +139,17 @@ class CameraRenderer:
 
     def _linear_depth(self, buf: np.ndarray, orthographic: bool) -> np.ndarray:
         zfar, znear = self._zfar, self._znear
-        z = buf.astype(np.float64)
+        z = buf.astype(np.float64)  # float64 as mujoco.Renderer; in place, same values
         if orthographic:
-            z = zfar - z * (zfar - znear)
+            z *= np.float64(zfar - znear)
+            np.subtract(np.float64(zfar), z, out=z)
         else:
             c_coef = -(zfar + znear) / (zfar - znear)
             d_coef = -(np.float32(2) * zfar * znear) / (zfar - znear)
             c_coef = np.float32(-0.5) * c_coef - np.float32(0.5)  # reversed Z
             d_coef = np.float32(-0.5) * d_coef
-            z = d_coef / (z + c_coef)
+            z += np.float64(c_coef)
+            np.divide(np.float64(d_coef), z, out=z)
         return z.astype(np.float32)
 
     def _geom_ids(self, ids: np.ndarray) -> np.ndarray:
