@@ -18,7 +18,8 @@ from stagecraft_cli.cli import main  # noqa: E402
 def test_a_small_eval_writes_a_consistent_report(tmp_path):
     out = tmp_path / "ev"
     with pytest.raises(SystemExit) as e:
-        main(["eval", str(out), "--policy", "weak", "-m", "1", "-n", "1"])
+        main(["eval", str(out), "--policy", "weak", "-m", "1", "-n", "1",
+              "--tolerance", "1"])
     assert e.value.code in (0, None)
     rep = json.loads((out / "report.json").read_text())
     st = rep["studies"][0]
@@ -36,5 +37,9 @@ def test_a_small_eval_writes_a_consistent_report(tmp_path):
     assert len(o["outcomes"]) == 8
     for s in o["minimal_sets"]:
         assert o["outcomes"][",".join(sorted(s)) or "-"] is True
+    # tolerance 1: every observed set counts as best, so only what the buffer never showed
+    # (the Three preset's brown box) is removed, whatever the outcomes were
+    tol = scene["conditions"]["stagecraft tol=1"]
+    assert tol["remove"] == ["brown_box"] and "stagecraft tol=1" in conds
     assert (out / "report.png").stat().st_size > 1000
     assert (out / "scenes" / "weak-000" / "stagecraft" / "result.json").is_file()

@@ -33,6 +33,9 @@ def register(app: typer.Typer) -> None:
         scenes: int = typer.Option(30, "--scenes", "-n", help="N: evaluation scenes"),
         ic_sizes: str = typer.Option("", "--ic-sizes", help="also compare these in-context "
                                      "sizes, e.g. 1,20 (the paper's study)"),
+        tolerance: str = typer.Option("", "--tolerance", help="also run the solver with these "
+                                      "tolerances, e.g. 0.1: sets within 0.1 of the best rate "
+                                      "count as best (reason --tolerance)"),
         eval_preset: str = typer.Option("Three", "--eval-preset", help="evaluation scenes"),
         buffer_seed: int = typer.Option(0, "--buffer-seed"),
         eval_seed: int = typer.Option(100_000, "--eval-seed"),
@@ -56,12 +59,19 @@ def register(app: typer.Typer) -> None:
             raise BadInput(f"--ic-sizes must be integers, not {ic_sizes!r}") from None
         if any(s < 1 for s in sizes):
             raise BadInput("--ic-sizes must be at least 1")
+        try:
+            tols = tuple(float(x) for x in split_names(tolerance))
+        except ValueError:
+            raise BadInput(f"--tolerance must be numbers, not {tolerance!r}") from None
+        if any(not 0.0 <= t <= 1.0 for t in tols):
+            raise BadInput("--tolerance must be between 0 and 1")
         refuse_existing([out / "report.json", out / "report.png"], force=force)
         out.mkdir(parents=True, exist_ok=True)
         sections = []
         for p in pols:
             cfg = StudyConfig(task=task, policy=p, episodes=episodes, scenes=scenes,
-                              ic_sizes=sizes, eval_preset=eval_preset, buffer_seed=buffer_seed,
+                              ic_sizes=sizes, tolerances=tols, eval_preset=eval_preset,
+                              buffer_seed=buffer_seed,
                               eval_seed=eval_seed, oracle=not no_oracle, model=model,
                               robot=robot, workers=workers)
             sections.append(run_study(cfg, out, progress=lambda m: err_console.print(

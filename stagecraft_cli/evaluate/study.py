@@ -49,6 +49,7 @@ class StudyConfig:
     buffer_seed: int = 0
     eval_seed: int = 100_000
     ic_sizes: tuple[int, ...] = ()  # in-context sizes to compare (episodes per preset)
+    tolerances: tuple[float, ...] = ()  # also the solver with Rule(tolerance=t), M episodes
     oracle: bool = True
     oracle_max_distractors: int = 4
     all_condition: bool = True
@@ -165,11 +166,14 @@ def as_episodes(buffer: list[BufferEpisode], task: str, *, with_frames: bool = F
 
 
 # ---------------------------------------------------------------------------- one scene
-def _plan_for(episodes, snapshot_png: Path, mode: str, model) -> Any:
+def _plan_for(episodes, snapshot_png: Path, mode: str, model, *, tolerance: float = 0.0
+              ) -> Any:
     from stagecraft_cli.reason.run import ReasonOptions, load_scene, reason
+    from stagecraft_cli.reason.sets import Rule
 
     scene = load_scene(str(snapshot_png), None)
-    return reason(episodes, scene, ReasonOptions(mode=mode), model=model)
+    return reason(episodes, scene, ReasonOptions(mode=mode, rule=Rule(tolerance=tolerance)),
+                  model=model)
 
 
 def intervene(ws, plan, scene_png: Path, workdir: Path, robot_cfg, *, log: bool = False
@@ -256,6 +260,11 @@ def _scene_job(args) -> dict:
         plan = _plan_for(eps, sdir / "now.png", "solver", None)
         run_plan(label, plan, time.perf_counter() - t0)
         stagecraft_plan = stagecraft_plan or plan
+    for tol in cfg.tolerances:
+        eps = as_episodes([BufferEpisode(**b) for b in buffers["stagecraft"]], cfg.task)
+        t0 = time.perf_counter()
+        plan = _plan_for(eps, sdir / "now.png", "solver", None, tolerance=tol)
+        run_plan(tolerance_label(tol), plan, time.perf_counter() - t0)
     if cfg.all_condition and stagecraft_plan is not None:
         from stagecraft_cli.reason.plan import KeepObject, RemoveObject
         from stagecraft_cli.sim.catalog import get_object
@@ -354,6 +363,10 @@ def oracle_summary(rows: list[dict]) -> dict | None:
             "unsolvable": sizes.count(None)}
 
 
+def tolerance_label(tol: float) -> str:
+    return f"stagecraft tol={tol:g}"
+
+
 def run_study(cfg: StudyConfig, out_dir: Path, progress=None) -> dict:
     """Run the whole study for one policy; returns the report section (JSON-ready)."""
     say = progress or (lambda _m: None)
@@ -395,7 +408,8 @@ def run_study(cfg: StudyConfig, out_dir: Path, progress=None) -> dict:
         if pool:
             pool.close()
             pool.join()
-    conds = ["none", *buffers.keys()] + (["all"] if cfg.all_condition else []) + \
+    conds = ["none", *buffers.keys(), *map(tolerance_label, cfg.tolerances)] + \
+        (["all"] if cfg.all_condition else []) + \
         (["vlm", "naive"] if cfg.model else [])
     buffer_rates = {}
     for p in cfg.buffer_presets:
