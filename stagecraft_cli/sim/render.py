@@ -26,10 +26,18 @@ import threading
 import numpy as np
 
 # GL contexts given back by ``CameraRenderer.close()``, per thread (a context is current in one
-# thread only). Reusing one skips EGL context creation and llvmpipe's shader compilation, about
-# 40 ms of the first frame of every new workspace (each episode builds one).
-_IDLE_GL: dict[int, list] = {}
+# thread only; a thread's pool goes when the thread ends). Reusing one skips EGL context creation
+# and llvmpipe's shader compilation, about 40 ms of the first frame of every new workspace (each
+# episode builds one).
+_IDLE = threading.local()
 _MAX_IDLE_PER_THREAD = 2
+
+
+def _idle_contexts() -> list:
+    idle = getattr(_IDLE, "contexts", None)
+    if idle is None:
+        idle = _IDLE.contexts = []
+    return idle
 
 
 def _gl_context_class():
@@ -65,7 +73,7 @@ class CameraRenderer:
         self._thread = threading.get_ident()
         cls = _gl_context_class()
         if cls is not None:
-            idle = _IDLE_GL.get(self._thread)
+            idle = _idle_contexts()
             self._gl = idle.pop() if idle else cls(self.max_width, self.max_height)
             self._gl.make_current()
         self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
@@ -176,7 +184,7 @@ class CameraRenderer:
                 con.free()
         if gl is None:
             return
-        idle = _IDLE_GL.setdefault(self._thread, [])
+        idle = _idle_contexts()
         if (keep_context and threading.get_ident() == self._thread
                 and len(idle) < _MAX_IDLE_PER_THREAD):
             idle.append(gl)
