@@ -24,7 +24,7 @@ app = typer.Typer(
 
 # The order here is the order in --help.
 COMMANDS = ["record", "label", "reason", "audit", "ground", "execute", "eval", "demo", "stages",
-            "inspect"]
+            "inspect", "scene"]
 
 
 def _version(value: bool) -> None:

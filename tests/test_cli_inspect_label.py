@@ -256,3 +256,45 @@ def test_inspect_truncated_mcap_offers_recovery(tmp_path, capsys):
     assert code == 0, err
     ep = json.loads(out)["episodes"][0]
     assert 0 < ep["frames"] < 40 and "warning" in err
+
+
+def test_scene_from_a_recorded_episode_feeds_reason(tmp_path, capsys):
+    """`stagecraft scene`: an MCAP episode with depth and calibration becomes a snapshot whose
+    images, depth and calibration are the episode's own, and `reason --scene` reads it."""
+    from stagecraft_cli.episodes.mcap_episode import McapFolderWriter
+    from stagecraft_cli.episodes.model import CameraCalibration
+    from stagecraft_cli.episodes.snapshot import load_snapshot, read_depth_png, read_rgb
+
+    calib = CameraCalibration(width=64, height=48, fx=50.0, fy=50.0, cx=31.5, cy=23.5,
+                              base_T_camera=[[0, -1, 0, 0.5], [-1, 0, 0, 0.0],
+                                             [0, 0, -1, 1.0], [0, 0, 0, 1]])
+    rec = _recording(0)
+    rec.depth = {"front": [np.full((48, 64), 0.75, np.float32)] * rec.length}
+    rec.calibration = {"front": calib}
+    root = tmp_path / "real"
+    w = McapFolderWriter(root)
+    w.add(rec)
+    w.close()
+    out = tmp_path / "scene" / "now.png"
+    code, _, err = run(capsys, "scene", root, "-o", out)
+    assert code == 0, err
+    snap, d = load_snapshot(out)
+    assert snap.main_camera == "front" and set(snap.cameras) == {"front", "wrist"}
+    assert snap.inventory.names == set(OBJECTS[0])
+    ep = open_episodes(root).episodes()[0]
+    assert np.array_equal(read_rgb(out), ep.first_frame("front"))
+    assert np.allclose(read_depth_png(d / snap.cameras["front"].depth), 0.75, atol=5e-4)
+    got = snap.cameras["front"].calibration
+    assert (got.fx, got.cx) == (50.0, 31.5)
+    # a half turn (quaternion w = 0, which protobuf leaves off the wire) survives the MCAP trip
+    assert np.allclose(got.base_T_camera, calib.base_T_camera, atol=1e-12)
+    assert snap.cameras["wrist"].depth is None and snap.cameras["wrist"].calibration is None
+    # again: refused without --force
+    code, _, err = run(capsys, "scene", root, "-o", out)
+    assert code == 2 and "already exists" in err
+    # the scene is what reason reads (objects from the sidecar, no model)
+    code, out_json, err = run(capsys, "reason", root, "--scene", out, "-o", "-")
+    assert code == 0, err
+    plan = json.loads(out_json)
+    assert sorted(plan["scene"]["objects"]) == sorted(OBJECTS[0])
+    assert plan["remove"] == []  # the scene is the one successful episode's own set

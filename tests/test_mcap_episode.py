@@ -163,6 +163,24 @@ def test_calibration_and_pose_round_trip(episode_file):
     assert wrist.base_T_camera is None  # no pose was given
 
 
+@pytest.mark.parametrize("R", [
+    _rot("x", 180), _rot("y", 180), _rot("z", 180),            # quaternion w = 0
+    np.array([[0, -1, 0], [-1, 0, 0], [0, 0, -1]]),            # a half turn about (1,-1,0)
+    np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]),            # zero x/y/z components
+], ids=["x180", "y180", "z180", "diag180", "x90"])
+def test_camera_pose_round_trips_for_half_turns(tmp_path, R):
+    """Protobuf omits zero fields: a quaternion with w = 0 must not come back as w = 1."""
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = [0.5, 0.0, 1.0]
+    rec = _recording(n=2)
+    rec.calibration["front"] = rec.calibration["front"].model_copy(
+        update={"base_T_camera": T.tolist()})
+    path = write_episode(tmp_path / "ep.mcap", rec)
+    (ep,) = McapEpisodes(path).episodes()
+    np.testing.assert_allclose(ep.calibration["front"].transform(), T, atol=1e-12)
+
+
 def test_joint_states_and_actions_round_trip(episode_file):
     rec = _recording()
     (ep,) = McapEpisodes(episode_file).episodes()

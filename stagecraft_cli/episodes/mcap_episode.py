@@ -959,9 +959,12 @@ def read_episode_index(index: McapIndex, *, default_id: str | None = None,
                 else []
             for tr in items:
                 T = np.eye(4)
-                r = tr.get("rotation", {})
-                T[:3, :3] = quaternion_to_rotation(r.get("x", 0.0), r.get("y", 0.0),
-                                                   r.get("z", 0.0), r.get("w", 1.0))
+                # protobuf leaves zero fields off the wire: inside a present rotation a
+                # missing w is 0 (a half turn), only a missing rotation is the identity
+                r = tr.get("rotation")
+                if r is not None:
+                    T[:3, :3] = quaternion_to_rotation(r.get("x", 0.0), r.get("y", 0.0),
+                                                       r.get("z", 0.0), r.get("w", 0.0))
                 p = tr.get("translation", {})
                 T[:3, 3] = [p.get("x", 0.0), p.get("y", 0.0), p.get("z", 0.0)]
                 links[tr.get("child_frame_id", "")] = (tr.get("parent_frame_id", ""), T)

@@ -399,7 +399,7 @@ class Workspace:
                  force: bool = False, metadata: dict | None = None):
         """Write the scene as it is now: ``<stem>.png`` (front RGB) and the sidecar files of
         ``stagecraft_cli.episodes.snapshot``. Returns the ``Snapshot`` written."""
-        from stagecraft_cli.sim.snapshots import write_snapshot
+        from stagecraft_cli.episodes.snapshot import write_snapshot
 
         obs = self.observe(self.cameras, width, height, depth=True, segmentation=True)
         meta = {"task": self.task.name, "seed": self.seed, "objects": list(self.object_names),
