@@ -23,8 +23,8 @@ app = typer.Typer(
 )
 
 # The order here is the order in --help.
-COMMANDS = ["record", "label", "reason", "audit", "ground", "execute", "eval", "demo", "stages",
-            "inspect", "scene"]
+COMMANDS = ["record", "label", "reason", "audit", "ground", "execute", "eval", "demo", "inspect",
+            "scene"]
 
 
 def _version(value: bool) -> None:

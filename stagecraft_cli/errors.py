@@ -34,10 +34,6 @@ class BadInput(StageCraftError):
     """The input cannot be used (missing, unreadable, wrong format, inconsistent)."""
 
 
-class NotImplementedStage(StageCraftError):
-    """A stage that does not exist yet."""
-
-
 class EpisodeError(BadInput):
     """One episode is bad; with many episodes it is reported and skipped unless --strict."""
 
