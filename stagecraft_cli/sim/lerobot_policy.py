@@ -449,9 +449,7 @@ def run_episode(task: str, objects: Sequence[str], seed: int, policy: str, *,
     """
     import time
 
-    from stagecraft_cli.episodes.model import Outcome
-    from stagecraft_cli.episodes.recording import EpisodeRecording
-    from stagecraft_cli.sim.rollout import ACTION_NAMES, STATE_NAMES, EpisodeResult
+    from stagecraft_cli.sim.rollout import finish_episode
     from stagecraft_cli.sim.workspace import CONTROL_DT, Workspace
 
     t0 = time.perf_counter()
@@ -489,26 +487,14 @@ def run_episode(task: str, objects: Sequence[str], seed: int, policy: str, *,
                 states.append(obs.state)
                 actions.append(ws.action)
             ws.step(every)
-        success = ws.success()
-        final = ws.inventory()
-        info = {"policy": policy, "task": ws.task.name, "seed": seed,
-                "objects": list(ws.object_names), "distractors": list(ws.distractors),
-                "lerobot": {**pol.describe(), "calls": pol.calls, "seen": pol.last_seen,
-                            "first_actions": first_actions},
-                "timed_out": True,
-                "final_poses": {o.name: list(o.pose.position) for o in final.objects
-                                if o.pose is not None}}
-        rec = None
-        if record:
-            meta = dict(info)
-            meta.update(metadata or {})
-            rec = EpisodeRecording(
-                id=episode_id or f"{ws.task.name}-lerobot-seed{seed}", task=ws.task.instruction,
-                fps=fps, images=images, state=np.stack(states), action=np.stack(actions),
-                state_names=STATE_NAMES, action_names=ACTION_NAMES, depth=depths,
-                calibration=calib, outcome=Outcome.success if success else Outcome.failure,
-                outcome_source="sim", inventory=inventory, metadata=meta)
-        return EpisodeResult(success, ws.time, time.perf_counter() - t0, rec, info)
+        extra = {"lerobot": {**pol.describe(), "calls": pol.calls, "seen": pol.last_seen,
+                             "first_actions": first_actions},
+                 "timed_out": True}
+        return finish_episode(
+            ws, t0, policy=policy, seed=seed, extra=extra,
+            recorded=(images, depths, calib, states, actions) if record else None,
+            inventory=inventory, fps=fps,
+            episode_id=episode_id or f"{ws.task.name}-lerobot-seed{seed}", metadata=metadata)
     finally:
         ws.close()
 

@@ -82,25 +82,36 @@ def run_episode(task: str, objects, seed: int, policy: str = "weak", *, fps: flo
             tick += 1
             if record and tick % every == 0:
                 grab()
-        success = ws.success()
-        final = ws.inventory()
-        info = {"policy": policy, "task": ws.task.name, "seed": seed,
-                "objects": list(ws.object_names), "distractors": list(ws.distractors),
-                "percept": _percept_info(pol.percept), "timed_out": not ended,
-                "final_poses": {o.name: list(o.pose.position) for o in final.objects}}
-        rec = None
-        if record:
-            meta = dict(info)
-            meta.update(metadata or {})
-            rec = EpisodeRecording(
-                id=episode_id or f"{ws.task.name}-{policy}-seed{seed}", task=ws.task.instruction,
-                fps=fps, images=images, state=np.stack(states), action=np.stack(actions),
-                state_names=STATE_NAMES, action_names=ACTION_NAMES, depth=depths,
-                calibration=calib, outcome=Outcome.success if success else Outcome.failure,
-                outcome_source="sim", inventory=inventory, metadata=meta)
-        return EpisodeResult(success, ws.time, time.perf_counter() - t0, rec, info)
+        return finish_episode(
+            ws, t0, policy=policy, seed=seed, extra={"percept": _percept_info(pol.percept),
+                                                     "timed_out": not ended},
+            recorded=(images, depths, calib, states, actions) if record else None,
+            inventory=inventory, fps=fps,
+            episode_id=episode_id or f"{ws.task.name}-{policy}-seed{seed}", metadata=metadata)
     finally:
         ws.close()
+
+
+def finish_episode(ws, t0: float, *, policy: str, seed: int, extra: dict, recorded, inventory,
+                   fps: float, episode_id: str, metadata: dict | None) -> EpisodeResult:
+    """Measure the outcome from the final physical state and assemble the result (and, when
+    ``recorded`` = (images, depths, calibration, states, actions), the recording)."""
+    success = ws.success()
+    final = ws.inventory()
+    info = {"policy": policy, "task": ws.task.name, "seed": seed,
+            "objects": list(ws.object_names), "distractors": list(ws.distractors), **extra,
+            "final_poses": {o.name: list(o.pose.position) for o in final.objects
+                            if o.pose is not None}}
+    rec = None
+    if recorded is not None:
+        images, depths, calib, states, actions = recorded
+        rec = EpisodeRecording(
+            id=episode_id, task=ws.task.instruction, fps=fps, images=images,
+            state=np.stack(states), action=np.stack(actions), state_names=STATE_NAMES,
+            action_names=ACTION_NAMES, depth=depths, calibration=calib,
+            outcome=Outcome.success if success else Outcome.failure, outcome_source="sim",
+            inventory=inventory, metadata={**info, **(metadata or {})})
+    return EpisodeResult(success, ws.time, time.perf_counter() - t0, rec, info)
 
 
 def _percept_info(p) -> dict:
