@@ -33,7 +33,8 @@ def register(app: typer.Typer) -> None:
             results.append(audit_file(p))
         unreadable = [r for r in results if r.kind == "unreadable"]
         for r in results:
-            tag = "[green]ok[/]" if not r.problems else f"[red]{len(r.problems)} problems[/]"
+            tag = "[green]ok[/]" if not r.problems else (f"[red]{len(r.problems)} problem"
+                                                      f"{'' if len(r.problems) == 1 else 's'}[/]")
             err_console.print(f"{r.path} ({r.kind}): {tag}", highlight=False)
             for prob in r.problems:
                 err_console.print(f"  [{prob.kind}] {prob.message}", highlight=False,
