@@ -52,12 +52,27 @@ def register(app: typer.Typer) -> None:
         snapshot: bool = typer.Option(False, "--snapshot", help="Capture the scene of one "
                                       "configuration (at --seed) without running the policy."),
         as_json: bool = typer.Option(False, "--json", help="Print a JSON report on stdout."),
+        robot: str = typer.Option(None, "--robot", help="lerobot:CONFIG.json: run the "
+                                  "lerobot:CKPT policy on a robot built by lerobot from this "
+                                  "config, not in the simulator (see docs/robots.md)."),
+        episode_time: float = typer.Option(None, "--episode-time", help="With --robot: "
+                                           "seconds per episode (default 20)."),
+        yes: bool = typer.Option(False, "--yes", "-y", help="With --robot: do not ask the "
+                                 "operator to reset the scene before each episode."),
     ) -> None:
         """Run a policy in the simulator and record episodes (LeRobot v3 or MCAP), with the
         ground-truth inventory and the measured outcome of each; resumable."""
         from stagecraft_cli import record as R
         from stagecraft_cli.util.console import err_console
 
+        if robot is not None:  # a real (lerobot) robot: stagecraft_cli/lerobot_robot.py
+            _record_on_robot(out, robot, policy, episodes, episode_time, fps, fmt, task,
+                             force, yes, as_json, bool(preset or objects or config or
+                                                       snapshot or workers != 1))
+            return
+        if episode_time is not None or yes:
+            raise BadInput("--episode-time and --yes go with --robot (a simulated episode "
+                           "lasts the task's time)")
         w, h = _size(size)
         settings = R.RecordSettings(
             task=task, policy=policy, fps=fps, width=w, height=h,
@@ -112,3 +127,26 @@ def register(app: typer.Typer) -> None:
                           f"worker crash) in {report.wall_s:.1f} s")
         if as_json:
             typer.echo(json.dumps(report.__dict__, indent=2))
+
+
+def _record_on_robot(out: Path, robot: str, policy: str, episodes: int,
+                     episode_time: float | None, fps: int, fmt: str, task: str, force: bool,
+                     yes: bool, as_json: bool, sim_only: bool) -> None:
+    from stagecraft_cli.lerobot_robot import record_on_robot
+    from stagecraft_cli.util.console import err_console
+
+    if not policy.startswith("lerobot:"):
+        raise BadInput("--robot runs a LeRobot policy: give --policy lerobot:CKPT")
+    if sim_only:
+        raise BadInput("--preset, --objects, --config, --snapshot and --workers are for the "
+                       "simulator, not --robot")
+    rep = record_on_robot(out, policy=policy, robot=robot, episodes=episodes,
+                          episode_time=20.0 if episode_time is None else episode_time,
+                          fps=fps, task=task, fmt=fmt, force=force, yes=yes)
+    err_console.print(f"wrote {rep['episodes']} episode(s) of {rep['frames_per_episode']} "
+                      f"frames to [bold]{out}[/] ({rep['format']}); outcomes are unknown and "
+                      "no objects are listed: label them with `stagecraft label "
+                      f"{out} --interactive`, and add the objects with `label --objects` or "
+                      "`label --inventory MODEL`")
+    if as_json:
+        typer.echo(json.dumps(rep, indent=2))
