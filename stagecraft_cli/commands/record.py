@@ -28,7 +28,7 @@ def register(app: typer.Typer) -> None:
                                  help="Task: red_cup or block_in_bowl."),
         policy: str = typer.Option("weak", "--policy", "-p", help="Scripted policy: weak or "
                                    "strong; or lerobot:PATH, a LeRobot checkpoint folder (see "
-                                   "docs/lerobot.md)."),
+                                   "docs/api.md)."),
         preset: list[str] = typer.Option([], "--preset", help="Scene preset (repeatable): Zero, "
                                          "One, Two, Three, Harmless, Lookalike, Obstruction, "
                                          "Neighbour."),

@@ -1,10 +1,11 @@
 """LeRobot policies in the simulator: ``stagecraft record --policy lerobot:PATH``.
 
 Why a second process: lerobot needs torch, and lerobot 0.4.4 pins a torch that the simulator's
-environment does not have (see docs/lerobot.md). So the policy runs where lerobot is installed:
-this file, run as a script by that environment's Python (``python lerobot_policy.py serve
-CHECKPOINT``), loads the checkpoint with lerobot's own classes and answers over its stdin and
-stdout; the simulator's process (``LeRobotPolicy``) sends observations and gets actions back.
+environment does not have (see docs/api.md, "LeRobot policies"). So the policy runs where
+lerobot is installed: this file, run as a script by that environment's Python
+(``python lerobot_policy.py serve CHECKPOINT``), loads the checkpoint with lerobot's own
+classes and answers over its stdin and stdout; the simulator's process (``LeRobotPolicy``)
+sends observations and gets actions back.
 The script half imports nothing of StageCraft (it runs where StageCraft is not installed), so
 the wire format below is the one definition both halves share.
 
@@ -206,7 +207,7 @@ def lerobot_python() -> Path:
             return p
     raise BadInput("lerobot is not installed here and no lerobot environment was found: set "
                    f"{PYTHON_ENV} to the Python of a virtualenv with lerobot 0.4.4 (see "
-                   "docs/lerobot.md; `make lerobot-venv` builds .venv-lerobot)")
+                   "docs/api.md; `make lerobot-venv` builds .venv-lerobot)")
 
 
 def _server_env(python: Path) -> dict[str, str]:
