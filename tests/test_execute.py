@@ -242,3 +242,37 @@ def test_objects_already_gone_and_scenes_that_do_not_match(scene, tmp_path):
     record_snapshot(tmp_path / "other.png", "red_cup", DISTRACTORS, 8)
     with pytest.raises(BadInput, match="another scene"):
         make_backend("sim", scene=tmp_path / "other.png", targets=inp.targets)
+
+
+def test_round_objects_keep_their_fingers_clear_of_scene_points_and_drops_go_low():
+    """A round object beside something the targets do not name (a kept object, seen only in
+    the depth): the fingers close across, not into it; the bin's lowest drop cell is used."""
+    import math
+
+    import numpy as np
+
+    from stagecraft_cli.execute.config import load_robot_config
+    from stagecraft_cli.execute.motion import GraspSpec, Planner
+
+    pl = Planner(load_robot_config())
+    at = (0.45, 0.02)
+    rng = np.random.default_rng(0)
+    # a kept cup, 7.6 cm away along +x, 10 cm tall
+    ang = rng.uniform(0, 2 * math.pi, 400)
+    rad = rng.uniform(0, 0.032, 400)
+    pts = np.stack([at[0] + 0.076 + rad * np.cos(ang), at[1] + rad * np.sin(ang),
+                    np.full(400, 0.095)], axis=1)
+    g = GraspSpec("mug", (at[0], at[1], 0.10), None, 0.10, 0.04)
+    gz = pl.grasp_heights(g)[0]
+    plan = pl.removal(pl.home_q, g, obstacles=pts, drop_xy=(0.05, 0.5))
+    assert pl.finger_obstacles(pts, at, plan.tcp_yaw, gz, 0.04) == 0
+    closing = np.array([-math.sin(plan.tcp_yaw), math.cos(plan.tcp_yaw)])
+    assert abs(closing[0]) < 0.5  # closing across x, not towards the cup
+    # a flat target below the grasp height does not push the closing axis around
+    low = pl.choose_yaw(None, 0.0, at, [(at[0], at[1] + 0.15, 0.012)], grasp_z=gz)
+    assert low == 0.0
+    # drops: the lowest cell (to 2 cm), ties in turn; unseen cells count as the rim height
+    cells = pl.drop_cells
+    assert pl.next_drop([0.25, 0.01, None, 0.02]) == cells[1]
+    assert pl.next_drop([0.25, 0.01, None, 0.02]) == cells[3]
+    assert pl.next_drop(None) == cells[0]

@@ -27,6 +27,8 @@ class RobotSection(_M):
     home: list[float]
     gripper_open: float = Field(0.08, gt=0)
     gripper_min_held: float = Field(0.004, ge=0)
+    finger_width: float = Field(0.02, ge=0)  # each finger's extent across the closing axis, m
+    finger_thickness: float = Field(0.025, ge=0)  # ... beyond the open gripper's inner face, m
 
 
 class IKSection(_M):

@@ -72,6 +72,7 @@ class GraspSpec:
     top: tuple[float, float, float]  # grasp point on the top surface (footprint centre)
     closing_yaw: float | None  # direction the fingers close along; None = any (round)
     height: float  # visible height of the object, m
+    radius: float = 0.0  # half the footprint's larger extent, m (0: unknown)
 
 
 @dataclass
@@ -241,11 +242,24 @@ class Planner:
                        np.array([self.kin.fk(q)[0]]), gripper, ticks * self.dt)
 
     # ------------------------------------------------------------------ primitives
-    def next_drop(self) -> tuple[float, float]:
-        """The next cell of the drop grid (cycling), so objects do not land on each other."""
-        xy = self._slots[self._next_slot % len(self._slots)]
-        self._next_slot += 1
-        return xy
+    def next_drop(self, heights: list[float | None] | None = None) -> tuple[float, float]:
+        """The next cell of the drop grid, so objects do not land on each other. With
+        ``heights`` (what a look into the bin saw under each cell, m above the table; None:
+        not seen, taken as the rim height) the lowest cell, to 2 cm, in the cycling order
+        (objects left leaning or stacked higher in the bin deflect a dropped object out)."""
+        n = len(self._slots)
+        k = self._next_slot % n
+        if heights is not None and len(heights) == n:
+            rim = self.config.bin.height
+            h = [rim if v is None else v for v in heights]
+            low = min(h)
+            k = next(c for c in ((k + j) % n for j in range(n)) if h[c] <= low + 0.02)
+        self._next_slot = k + 1
+        return self._slots[k]
+
+    @property
+    def drop_cells(self) -> list[tuple[float, float]]:
+        return list(self._slots)
 
     def grasp_heights(self, g: GraspSpec, others_top: float = 0.0) -> tuple[float, float, float]:
         """(grasp z, approach z, carry z) of the TCP for ``g``."""
@@ -265,28 +279,60 @@ class Planner:
         neutral orientation there."""
         return _wrap(self._home_yaw + math.atan2(y, x) - self._home_azimuth)
 
+    def finger_obstacles(self, points: np.ndarray | None, at: tuple[float, float],
+                         yaw: float, grasp_z: float, radius: float = 0.0) -> int:
+        """How many scene points (base frame, (N, 3)) lie where the open fingers descend to
+        ``grasp_z`` at TCP yaw ``yaw`` over ``at``: above ``grasp_z``, across the closing axis
+        within the finger's width, along it between the object's own footprint (``radius``) and
+        the finger's outer face."""
+        if points is None or not len(points):
+            return 0
+        r = self.config.robot
+        a = np.array([-math.sin(yaw), math.cos(yaw)])  # closing axis, TCP y
+        b = np.array([math.cos(yaw), math.sin(yaw)])
+        d = points[:, :2] - np.asarray(at, float)
+        along = np.abs(d @ a)
+        across = np.abs(d @ b)
+        outer = r.gripper_open / 2 + r.finger_thickness
+        inner = min(max(radius + 0.004, 0.0), outer)
+        hit = ((points[:, 2] > grasp_z + 0.005) & (across <= r.finger_width / 2 + 0.004)
+               & (along >= inner) & (along <= outer))
+        return int(hit.sum())
+
     def choose_yaw(self, closing_yaw: float | None, natural: float,
                    at: tuple[float, float] | None = None,
-                   neighbours: list[tuple[float, float]] = ()) -> float:
+                   neighbours: list[tuple[float, ...]] = (), *,
+                   grasp_z: float | None = None, radius: float = 0.0,
+                   obstacles: np.ndarray | None = None) -> float:
         """TCP yaw for a closing direction: the fingers close along TCP y = yaw + pi/2; of the
         two equivalent yaws take the one nearer the wrist's neutral yaw. A round object (no
-        closing direction) gets the yaw, within a quarter turn of neutral, whose closing axis
-        (where the hand is widest) points farthest from the neighbouring objects."""
+        closing direction) gets the yaw, within a quarter turn of neutral, whose fingers meet
+        the fewest scene points (``obstacles``: the depth of the scene, kept objects included)
+        and whose closing axis (where the hand is widest) points farthest from the neighbouring
+        targets (``(x, y)`` or ``(x, y, top)``; one whose top is below ``grasp_z`` is passed
+        over: the fingers stay above it)."""
         if closing_yaw is None:
-            if not neighbours or at is None:
+            if at is None or (not neighbours and (obstacles is None or not len(obstacles))):
                 return natural
+            near = []
+            for nb in neighbours:
+                if len(nb) > 2 and grasp_z is not None and nb[2] < grasp_z:
+                    continue
+                near.append((nb[0], nb[1]))
             best, best_cost = natural, math.inf
             for k in range(-6, 7):
                 y = natural + k * math.pi / 12
                 ax = np.array([-math.sin(y), math.cos(y)])  # closing axis, TCP y
                 cost = 0.0
-                for nx, ny in neighbours:
+                for nx, ny in near:
                     d = np.array([nx - at[0], ny - at[1]])
                     r = float(np.linalg.norm(d))
                     if r < 1e-6 or r > 0.25:
                         continue
                     along = abs(float(d @ ax)) / r  # 1 = right on the closing axis
                     cost += along ** 2 / max(r, 0.03)
+                if grasp_z is not None:
+                    cost += 1.0 * self.finger_obstacles(obstacles, at, y, grasp_z, radius)
                 cost += 0.05 * abs(k) / 6
                 if cost < best_cost:
                     best, best_cost = _wrap(y), cost
@@ -296,15 +342,19 @@ class Planner:
 
     def removal(self, q0, g: GraspSpec, *, others_top: float = 0.0,
                 drop_xy: tuple[float, float] | None = None,
-                neighbours: list[tuple[float, float]] = ()) -> RemovalPlan:
-        """Pick ``g`` and place it in the bin, from joints ``q0``. Raises Unreachable."""
+                neighbours: list[tuple[float, ...]] = (),
+                obstacles: np.ndarray | None = None) -> RemovalPlan:
+        """Pick ``g`` and place it in the bin, from joints ``q0``. ``obstacles``: scene points
+        (base frame, (N, 3)) the fingers should keep clear of (see ``choose_yaw``). Raises
+        Unreachable."""
         m, b, ws = self.config.motion, self.config.bin, self.config.workspace
         opened = self.config.robot.gripper_open
         q0 = np.asarray(q0, float)
         x, y = g.top[0], g.top[1]
-        yaw = self.choose_yaw(g.closing_yaw, self.natural_yaw(x, y), (x, y), list(neighbours))
-        R = top_down(yaw)
         gz, approach, carry = self.grasp_heights(g, others_top)
+        yaw = self.choose_yaw(g.closing_yaw, self.natural_yaw(x, y), (x, y), list(neighbours),
+                              grasp_z=gz, radius=g.radius, obstacles=obstacles)
+        R = top_down(yaw)
         hang = max(gz - ws.table_z, 0.0)
         dx, dy = drop_xy or self.next_drop()
         drop_z = max(ws.table_z + b.height + m.carry_clearance + hang, ws.table_z + m.transit_z)

@@ -104,8 +104,62 @@ def load_inputs(plan_path: str | Path, targets_path: str | Path, *,
 def grasp_spec(t: Target) -> GraspSpec:
     assert t.grasp is not None
     height = t.extent.height if t.extent is not None else t.grasp.position[2]
+    radius = max(t.extent.length, t.extent.width) / 2 if t.extent is not None else 0.0
     return GraspSpec(t.name, tuple(t.grasp.position),
-                     t.grasp.yaw if t.grasp.yaw_defined else None, float(height))
+                     t.grasp.yaw if t.grasp.yaw_defined else None, float(height), float(radius))
+
+
+def scene_points(targets: Targets, config: RobotConfig, *, step: int = 2) -> np.ndarray | None:
+    """The scene the targets were grounded in, as base-frame points (N, 3) above the table
+    and inside the workspace (every object, kept ones included), from the snapshot's depth
+    images that have a camera pose; every ``step``-th pixel. None when there is no snapshot or
+    no posed depth (then round objects' yaw rests on the other targets alone)."""
+    from stagecraft_cli.episodes.snapshot import load_snapshot, read_depth_png
+
+    ref = targets.inputs.snapshot
+    if ref is None:
+        return None
+    try:
+        snap, folder = load_snapshot(ref.path)
+    except BadInput:
+        return None
+    ws = config.workspace
+    out = []
+    for cam in snap.cameras.values():
+        c = cam.calibration
+        if cam.depth is None or c is None or c.transform() is None:
+            continue
+        try:
+            d = read_depth_png(folder / cam.depth, c.depth_scale or 0.001)[::step, ::step]
+        except BadInput:
+            continue
+        v, u = np.nonzero(d > 0)
+        z = d[v, u].astype(np.float64)
+        pc = np.stack([(u * step - c.cx) / c.fx * z, (v * step - c.cy) / c.fy * z, z], axis=1)
+        T = c.transform()
+        p = pc @ T[:3, :3].T + T[:3, 3]
+        keep = ((p[:, 2] > ws.table_z + 0.004)
+                & (p[:, 2] < ws.table_z + ws.max_object_height + 0.05)
+                & (p[:, 0] >= ws.x[0] - 0.1) & (p[:, 0] <= ws.x[1] + 0.1)
+                & (p[:, 1] >= ws.y[0] - 0.1) & (p[:, 1] <= ws.y[1] + 0.1))
+        out.append(p[keep])
+    return np.concatenate(out) if out else None
+
+
+def _obstacles(points: np.ndarray | None, at: tuple[float, float], gone: list[Check]
+               ) -> np.ndarray | None:
+    """Scene points near ``at``, less those of targets removed before (they are gone now)."""
+    if points is None:
+        return None
+    p = points[np.hypot(points[:, 0] - at[0], points[:, 1] - at[1]) < 0.15]
+    for c in gone:
+        t = c.target
+        if t is None or t.grasp is None:
+            continue
+        r = (max(t.extent.length, t.extent.width) / 2 if t.extent is not None else 0.03) + 0.01
+        gx, gy = t.grasp.position[0], t.grasp.position[1]
+        p = p[np.hypot(p[:, 0] - gx, p[:, 1] - gy) > r]
+    return p
 
 
 @dataclass
@@ -119,7 +173,8 @@ class Check:
     plan: RemovalPlan | None = None
 
 
-def check_targets(inp: Inputs, planner: Planner) -> list[Check]:
+def check_targets(inp: Inputs, planner: Planner, points: np.ndarray | None = None
+                  ) -> list[Check]:
     """Every object of the plan's removals, with its safety problems (none = safe). Each safe
     removal is planned in full, in order, from the previous one's end (home first)."""
     cfg = planner.config
@@ -167,7 +222,9 @@ def check_targets(inp: Inputs, planner: Planner) -> list[Check]:
             continue
         try:
             c.plan = planner.removal(q, grasp_spec(t), others_top=_top(checks[i + 1:]),
-                                     neighbours=_neighbours(checks[i + 1:]))
+                                     neighbours=_neighbours(checks[i + 1:]),
+                                     obstacles=_obstacles(points, (x, y),
+                                                          [d for d in checks[:i] if d.plan]))
             q = c.plan.q_end
         except Unreachable as e:
             c.problems.append(f"unreachable: {e}")
@@ -190,8 +247,9 @@ def _top(rest: list[Check]) -> float:
                 if c.target is not None and c.target.grasp is not None), default=0.0)
 
 
-def _neighbours(rest: list[Check]) -> list[tuple[float, float]]:
-    return [(c.target.grasp.position[0], c.target.grasp.position[1]) for c in rest
+def _neighbours(rest: list[Check]) -> list[tuple[float, float, float]]:
+    """(x, y, top) of the targets still on the table."""
+    return [tuple(c.target.grasp.position[:3]) for c in rest
             if c.target is not None and c.target.grasp is not None]
 
 
@@ -281,7 +339,8 @@ def execute(inp: Inputs, config: RobotConfig, backend: Backend, opts: ExecuteOpt
     t_start = time.perf_counter()
     planner = planner or Planner(config)
     say = progress or (lambda _m: None)
-    checks = check_targets(inp, planner)
+    points = scene_points(inp.targets, config)
+    checks = check_targets(inp, planner, points)
     unsafe = {c.name: c.problems for c in checks
               if c.problems and not (opts.skip_unsafe or c.name in opts.skip)}
     if unsafe:
@@ -336,10 +395,16 @@ def execute(inp: Inputs, config: RobotConfig, backend: Backend, opts: ExecuteOpt
                     "no longer has it on the table", "check"
                 r.wall_time_s = _ms(w0)
                 continue
+            heights = backend.bin_heights(planner.drop_cells, planner.config.bin.drop_margin)
             try:
                 plan = planner.removal(backend.joint_positions(), grasp_spec(c.target),
+                                       drop_xy=planner.next_drop(heights),
                                        others_top=_top(runnable[i:]),
-                                       neighbours=_neighbours(runnable[i:]))
+                                       neighbours=_neighbours(runnable[i:]),
+                                       obstacles=_obstacles(
+                                           points, c.target.grasp.position[:2],
+                                           [d for d in runnable[:i - 1]
+                                            if by_name[d.name].status == ObjectStatus.removed]))
             except Unreachable as e:
                 r.status, r.reason, r.phase = ObjectStatus.failed, f"unreachable from the " \
                     f"arm's pose now: {e}", "plan"

@@ -77,6 +77,13 @@ class Backend(ABC):
     def joint_positions(self) -> np.ndarray:
         return self.planner.home_q.copy()
 
+    def bin_heights(self, cells: list[tuple[float, float]], radius: float
+                    ) -> list[float | None] | None:
+        """A look into the bin: the height of what lies within ``radius`` of each drop cell
+        (m above the table; None where it cannot see), or None when the backend cannot look
+        (then the drop cells are used in turn)."""
+        return None
+
     @abstractmethod
     def remove(self, removal: RemovalPlan, planner: Planner) -> Attempt:
         """Take ``removal.name`` away (to the bin) and report."""

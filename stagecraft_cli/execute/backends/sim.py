@@ -185,6 +185,34 @@ class SimBackend(ArmBackend):
         z = self.ws.object_pose(name).position[2]
         return bool(not self.ws.in_bin(name) and z > -0.05)
 
+    def bin_heights(self, cells, radius):
+        """Front and wrist depth (the robot's own pixels left out): per cell the 95th
+        percentile height of the points over the bin's inside within ``radius``; the higher
+        of the two cameras."""
+        from stagecraft_cli.sim.camera import deproject
+
+        ws = self.ws
+        b = self.planner.config.bin
+        robot = [k for k, v in ws.segmentation_names.items() if v == "robot"]
+        W, H = VERIFY_SIZE
+        out: list[float | None] = [None] * len(cells)
+        for cam in ("front", "wrist"):
+            if cam not in ws.cameras:
+                continue
+            f = ws.render(cam, W, H, depth=True, segmentation=True)
+            mask = (f.depth > 0) & ~np.isin(f.segmentation, robot)
+            if not mask.any():
+                continue
+            p = deproject(f.depth, f.calibration, mask)
+            p = p[(np.abs(p[:, 0] - b.center[0]) < b.inner_half[0])
+                  & (np.abs(p[:, 1] - b.center[1]) < b.inner_half[1])]
+            for i, (x, y) in enumerate(cells):
+                q = p[np.hypot(p[:, 0] - x, p[:, 1] - y) < radius]
+                if len(q) >= 20:
+                    h = float(np.percentile(q[:, 2], 95)) - self.planner.config.workspace.table_z
+                    out[i] = h if out[i] is None else max(out[i], h)
+        return out
+
     def visible_in_workspace(self, name: str) -> int:
         """Pixels of ``name`` in a fresh front-camera segmentation whose 3D points lie in the
         configured workspace (the table area the policy works in), not in or over the bin."""
