@@ -333,21 +333,14 @@ def map_features(policy: dict[str, Any], robot: dict[str, Any], cameras: dict[st
                            path=where)
     ins: dict[str, dict[str, Any]] = policy["input_features"]
     outs: dict[str, dict[str, Any]] = policy["output_features"]
-    images: dict[str, list[Any]] = {}
+    from stagecraft_cli.sim.lerobot_policy import map_policy_cameras
+
+    images = {k: list(v) for k, v in map_policy_cameras(ins, cameras, robot_cams, where=where,
+                                                        source="the robot").items()}
     for key, f in ins.items():
         if f["type"] == "VISUAL":
-            name = key[len(IMAGE_PREFIX):] if key.startswith(IMAGE_PREFIX) else key
-            cam = cameras.get(name, name)
-            if cam not in robot_cams:
-                raise BadInput(f"the policy expects camera {name!r} ({key}); the robot has "
-                               f"{', '.join(robot_cams) or 'no cameras'}: map it with "
-                               f"lerobot:CKPT::{name}=CAMERA", path=where)
-            shape = f["shape"]
-            if len(shape) != 3 or shape[0] != 3:
-                raise BadInput(f"{key}: expected an RGB image (3, H, W), not {shape}",
-                               path=where)
-            images[key] = [cam, int(shape[1]), int(shape[2])]
-        elif key == STATE_KEY:
+            continue
+        if key == STATE_KEY:
             if f["shape"] != [len(scalars)]:
                 raise BadInput(f"the policy expects {STATE_KEY} of shape {f['shape']}; the "
                                f"robot has {len(scalars)} motor values "
@@ -355,10 +348,6 @@ def map_features(policy: dict[str, Any], robot: dict[str, Any], cameras: dict[st
         else:
             raise BadInput(f"the policy expects {key} ({f['type']}), which the robot does not "
                            "provide", path=where)
-    unused = sorted(set(cameras) - {k[len(IMAGE_PREFIX):] for k in images})
-    if unused:
-        raise BadInput(f"the camera map names {', '.join(unused)}, which the policy does not "
-                       "use", path=where)
     bad_act = [k for k, v in act_f.items() if isinstance(v, list)]
     if bad_act:
         raise BadInput(f"the robot's action {bad_act[0]!r} is not a scalar", path=where)

@@ -241,6 +241,35 @@ def _crop_resize(img: np.ndarray, h: int, w: int) -> np.ndarray:
     return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
 
 
+def map_policy_cameras(ins: dict[str, dict[str, Any]], cameras: dict[str, str],
+                       available: Sequence[str], *, where: Any, source: str
+                       ) -> dict[str, tuple[str, int, int]]:
+    """The policy's image features -> (camera of ``source``, H, W), through the camera map
+    (``lerobot:CKPT::name=CAMERA``); a missing camera, a non-RGB feature or a map entry the
+    policy does not use is a one-line BadInput."""
+    from stagecraft_cli.errors import BadInput
+
+    images: dict[str, tuple[str, int, int]] = {}
+    for key, f in ins.items():
+        if f["type"] != "VISUAL":
+            continue
+        name = key[len(IMAGE_PREFIX):] if key.startswith(IMAGE_PREFIX) else key
+        cam = cameras.get(name, name)
+        if cam not in available:
+            raise BadInput(f"the policy expects camera {name!r} ({key}); {source} has "
+                           f"{', '.join(available) or 'no cameras'}: map it with "
+                           f"lerobot:CKPT::{name}=CAMERA", path=where)
+        shape = f["shape"]
+        if len(shape) != 3 or shape[0] != 3:
+            raise BadInput(f"{key}: expected an RGB image (3, H, W), not {shape}", path=where)
+        images[key] = (cam, int(shape[1]), int(shape[2]))
+    unused = sorted(set(cameras) - {k[len(IMAGE_PREFIX):] for k in images})
+    if unused:
+        raise BadInput(f"the camera map names {', '.join(unused)}, which the policy does not "
+                       "use", path=where)
+    return images
+
+
 class LeRobotPolicy:
     """A LeRobot checkpoint behind a pipe. ``act(frames, state)`` -> action (8,) float32."""
 
@@ -286,21 +315,13 @@ class LeRobotPolicy:
         where = self.checkpoint
         ins: dict[str, dict[str, Any]] = hello["input_features"]
         outs: dict[str, dict[str, Any]] = hello["output_features"]
-        self.images: dict[str, tuple[str, int, int]] = {}  # feature -> (camera, H, W)
+        # feature -> (camera, H, W)
+        self.images = map_policy_cameras(ins, cameras, sim_cameras, where=where,
+                                         source="the simulator")
         for key, f in ins.items():
             if f["type"] == "VISUAL":
-                name = key[len(IMAGE_PREFIX):] if key.startswith(IMAGE_PREFIX) else key
-                cam = cameras.get(name, name)
-                if cam not in sim_cameras:
-                    raise BadInput(f"the policy expects camera {name!r} ({key}); the simulator "
-                                   f"has {', '.join(sim_cameras)}: map it with lerobot:PATH::"
-                                   f"{name}=CAMERA", path=where)
-                shape = f["shape"]
-                if len(shape) != 3 or shape[0] != 3:
-                    raise BadInput(f"{key}: expected an RGB image (3, H, W), not {shape}",
-                                   path=where)
-                self.images[key] = (cam, int(shape[1]), int(shape[2]))
-            elif key == STATE_KEY:
+                continue
+            if key == STATE_KEY:
                 if f["shape"] != [STATE_DIM]:
                     raise BadInput(f"the policy expects {STATE_KEY} of shape {f['shape']}; the "
                                    f"simulator's state is ({STATE_DIM},): 7 joint angles and the "
@@ -308,10 +329,6 @@ class LeRobotPolicy:
             else:
                 raise BadInput(f"the policy expects {key} ({f['type']}), which the simulator "
                                "does not provide", path=where)
-        unused = sorted(set(cameras) - {k[len(IMAGE_PREFIX):] for k in self.images})
-        if unused:
-            raise BadInput(f"the camera map names {', '.join(unused)}, which the policy does "
-                           "not use", path=where)
         self.wants_state = STATE_KEY in ins
         act = outs.get(ACTION_KEY)
         if act is None or act["shape"] != [ACTION_DIM]:
