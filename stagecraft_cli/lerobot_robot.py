@@ -552,8 +552,8 @@ def record_on_robot(out: Path, *, policy: str, robot: str, episodes: int,
     lp.check_checkpoint(ckpt)
     cfg_path = parse_robot_spec(robot)
     _check_output(out, fmt, force)
-    instruction = task
-    with contextlib.suppress(Exception):
+    instruction = task  # a simulator task name stands for its instruction; anything else is one
+    with contextlib.suppress(BadInput, ImportError):
         from stagecraft_cli.sim.catalog import get_task
 
         instruction = get_task(task).instruction
